@@ -1,0 +1,217 @@
+"""All of DOP's meta-parameters, in one frozen, validated dataclass.
+
+The defaults are the paper's values (Sec. 4.1). Every parameter the paper
+leaves open is here too, with its default; PAPER_NOTES.md gives the reason
+for each such choice. Use `preset(task)` for the per-task values and
+`with_overrides(config, ["key=value", ...])` for the CLI's `--set`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from refdop.errors import RefdopError
+
+
+def _f(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
+       lo_open: bool = False, hi_open: bool = False, choices: tuple[str, ...] = ()) -> Any:
+    """A config field: its default, one-line doc and allowed range (kept in metadata)."""
+    meta = dict(doc=doc, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class Config:
+    """DOP's meta-parameters. Paper values first (Sec. 4.1), then what the paper leaves open."""
+
+    # --- the paper's meta-parameters (Sec. 4.1) --------------------------------------------
+    H: int = _f(4, "UCT horizon: executed depth of each search call (Sec. 4.1)", lo=1)
+    M: int = _f(3, "roll-outs run from each executed search state (Sec. 4.1)", lo=1)
+    lambda0: float = _f(0.5, "initial max-Q multiplier lambda of Eq. 2 (Sec. 4.1)",
+                        lo=0.0, hi=1.0, hi_open=True)
+    eps_A: float = _f(0.3, "exploration term eps_A of Eq. 2: offset or probability (Sec. 4.1)",
+                      lo=0.0, hi=1.0)
+    C: float = _f(0.7, "UCB exploration constant C of Eq. 3 (Sec. 4.1)", lo=0.0)
+    lr: float = _f(0.15, "Adam learning rate alpha (Sec. 3.1, 4.1; handover 0.2, Sec. 4.4)",
+                   lo=0.0, lo_open=True)
+    gamma: float = _f(0.8, "discount factor gamma (Sec. 4.1)", lo=0.0, hi=1.0, hi_open=True)
+    noise: float = _f(0.05, "probability that an action's outcome is randomised (Sec. 4.1)",
+                      lo=0.0, hi=1.0)
+    iterations: int = _f(10, "DOP iterations I (nav 10, fetch 7, handover 3; Sec. 4.2-4.4)", lo=1)
+
+    # --- what the paper leaves open (reasons in PAPER_NOTES.md) -----------------------------
+    T: int = _f(10, "policy-execution timesteps per iteration; one search call each (Alg. 1)",
+                lo=1)
+    rollout_cap: int = _f(10, "longest roll-out, in steps, when no terminal state is reached",
+                          lo=1)
+    rollout_eps: float = _f(0.1, "epsilon of the epsilon-greedy roll-out policy on pi^{i-1}",
+                            lo=0.0, hi=1.0)
+    lambda_step: float = _f(0.05, "lambda_i = min(lambda0 + lambda_step*(i-1), lambda_max)",
+                            lo=0.0)
+    lambda_max: float = _f(0.95, "cap of the lambda schedule (kept below 1)",
+                           lo=0.0, hi=1.0, hi_open=True)
+    eps_mode: str = _f("offset", "reading of eps_A: 'offset' (Eq. 2) or 'probability' (Alg. 1)",
+                       choices=("offset", "probability"))
+    descents: int = _f(1, "descents of depth H from s_t per search call", lo=1)
+    update: str = _f("iteration", "when Q_theta.UPDATE runs: once per 'iteration' or every 'step'",
+                     choices=("iteration", "step"))
+    dataset_rollouts: bool = _f(False, "also aggregate roll-out transitions, not only the H "
+                                "executed ones")
+    batch_size: int = _f(32, "mini-batch size of the Q update", lo=1)
+    passes: int = _f(1, "passes over D^{0:i} per UPDATE (the paper: 1, 'exhaustively used')",
+                     lo=1)
+    terminal: str = _f("absorbing", "TD target at a terminal s': 'absorbing' r/(1-gamma) or "
+                       "'mask' r", choices=("absorbing", "mask"))
+    pi0: str = _f("random", "initial policy pi^0: uniform 'random' or 'greedy' in the untrained net",
+                  choices=("random", "greedy"))
+    beta1: float = _f(0.9, "Adam first-moment decay (Kingma & Ba default)",
+                      lo=0.0, hi=1.0, hi_open=True)
+    beta2: float = _f(0.999, "Adam second-moment decay (Kingma & Ba default)",
+                      lo=0.0, hi=1.0, hi_open=True)
+    adam_eps: float = _f(1e-8, "Adam denominator epsilon (Kingma & Ba default)",
+                         lo=0.0, lo_open=True)
+    grad_clip: float = _f(0.0, "global-norm gradient clip; 0 turns it off", lo=0.0)
+    conv_filters: int = _f(8, "filters of the 3x3 convolution (Sec. 3.1 gives no size)", lo=1)
+    hidden: int = _f(64, "units of the dense ReLU layer (Sec. 3.1 gives no size)", lo=1)
+    key: str = _f("exact", "state identity for counting: 'exact' key or 'image' (xi, Sec. 3.2)",
+                  choices=("exact", "image"))
+    xi: float = _f(0.05, "image comparison threshold xi: max pixel difference, in [0, 1] units",
+                   lo=0.0, lo_open=True, hi=1.0)
+    eval_episodes: int = _f(10, "evaluation start states, fixed and seeded, shared by all algos",
+                            lo=1)
+    eval_horizon: int = _f(20, "steps of each greedy evaluation episode", lo=1)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check(f, getattr(self, f.name))
+        if self.lambda_max < self.lambda0:
+            raise RefdopError(f"lambda_max must be >= lambda0 = {self.lambda0:g}, "
+                              f"got {self.lambda_max!r}")
+
+
+def _describe(f: dataclasses.Field) -> str:
+    """The allowed range of a field, in words, for error messages and --help."""
+    m = f.metadata
+    if m["choices"]:
+        return "one of " + ", ".join(repr(c) for c in m["choices"])
+    if f.type in ("bool", bool):
+        return "true or false"
+    kind = "an integer" if f.type in ("int", int) else "a number"
+    lo, hi = m["lo"], m["hi"]
+    if lo is not None and hi is not None:
+        return f"{kind} in {'(' if m['lo_open'] else '['}{lo:g}, {hi:g}{')' if m['hi_open'] else ']'}"
+    if lo is not None:
+        return f"{kind} {'>' if m['lo_open'] else '>='} {lo:g}"
+    return kind
+
+
+def _check(f: dataclasses.Field, v: Any) -> None:
+    """Raise RefdopError naming the field when `v` is outside its allowed range."""
+    m = f.metadata
+    bad = RefdopError(f"{f.name} must be {_describe(f)}, got {v!r}")
+    if m["choices"]:
+        if v not in m["choices"]:
+            raise bad
+        return
+    if f.type in ("bool", bool):
+        if not isinstance(v, bool):
+            raise bad
+        return
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise bad
+    if f.type in ("int", int) and not isinstance(v, int):
+        raise bad
+    if isinstance(v, float) and not math.isfinite(v):
+        raise bad
+    lo, hi = m["lo"], m["hi"]
+    if lo is not None and (v <= lo if m["lo_open"] else v < lo):
+        raise bad
+    if hi is not None and (v >= hi if m["hi_open"] else v > hi):
+        raise bad
+
+
+#: Per-task values the paper states (Sec. 4.2-4.4); everything else is the default.
+PRESETS: dict[str, dict[str, Any]] = {
+    "nav": dict(iterations=10),
+    "fetch": dict(iterations=7),
+    "handover": dict(iterations=3, lr=0.2),
+}
+
+
+def preset(task: str) -> Config:
+    """The paper's configuration for `task` ('nav', 'fetch' or 'handover')."""
+    if task not in PRESETS:
+        raise RefdopError(f"unknown task {task!r}; choose one of {', '.join(PRESETS)}")
+    return Config(**PRESETS[task])
+
+
+def field_names() -> list[str]:
+    return [f.name for f in dataclasses.fields(Config)]
+
+
+def _parse_value(f: dataclasses.Field, text: str) -> Any:
+    """Parse CLI text into the field's type, or raise naming the field and its range."""
+    bad = RefdopError(f"{f.name} must be {_describe(f)}, got {text!r}")
+    if f.metadata["choices"]:
+        return text
+    if f.type in ("bool", bool):
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise bad
+    try:
+        return int(text) if f.type in ("int", int) else float(text)
+    except ValueError:
+        raise bad from None
+
+
+def with_overrides(config: Config, assignments: list[str]) -> Config:
+    """Apply `key=value` strings (from `--set`), type-checked and validated."""
+    fields = {f.name: f for f in dataclasses.fields(Config)}
+    changes: dict[str, Any] = {}
+    for a in assignments:
+        name, sep, text = a.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise RefdopError(f"--set expects key=value, got {a!r}")
+        if name not in fields:
+            raise RefdopError(f"unknown config key {name!r}; known keys: {', '.join(fields)}")
+        changes[name] = _parse_value(fields[name], text.strip())
+    return dataclasses.replace(config, **changes)
+
+
+def from_dict(d: dict[str, Any]) -> Config:
+    """Rebuild a Config from `to_dict` output (checkpoints, results files), validated."""
+    known = set(field_names())
+    unknown = sorted(set(d) - known)
+    if unknown:
+        raise RefdopError(f"unknown config key {unknown[0]!r} in stored config")
+    return Config(**d)
+
+
+def to_dict(config: Config) -> dict[str, Any]:
+    return dataclasses.asdict(config)
+
+
+def lambda_schedule(config: Config, i: int) -> float:
+    """lambda_i for iteration i >= 1 (Sec. 3.2: 'initialized to 0.5 and increases with i').
+
+        lambda_i = min(lambda0 + lambda_step * (i - 1), lambda_max)
+    """
+    if i < 1:
+        raise RefdopError(f"iteration must be an integer >= 1, got {i}")
+    return min(config.lambda0 + config.lambda_step * (i - 1), config.lambda_max)
+
+
+def help_table() -> str:
+    """Every config key with its default, range and doc, for `--help`."""
+    rows = []
+    for f in dataclasses.fields(Config):
+        default = Config.__dataclass_fields__[f.name].default
+        rows.append(f"  {f.name:<16} {default!s:<10} {f.metadata['doc']} ({_describe(f)})")
+    return "\n".join(rows)

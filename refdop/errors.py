@@ -1,0 +1,8 @@
+"""The one exception type that the CLI turns into a one-line message and exit code 2."""
+
+
+class RefdopError(ValueError):
+    """Bad user input: an unknown name, an out-of-range value, a corrupt file.
+
+    The message is one line that names the bad value and what is allowed.
+    """

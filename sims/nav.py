@@ -1,0 +1,262 @@
+"""Cooperative navigation: three robots on a 4x4 grid (Sec. 4.2).
+
+## Description
+Three robots share a 4x4 grid of 16 squares. Each robot must reach the target
+square of its own colour by a shortest collision-free path. Robots move at the
+same time; they never share a square and never swap squares.
+
+## Action Space
+A joint action picks one move per robot: 5^3 = 125 discrete actions.
+
+| move index m | name  | effect (row 0 is the top row) |
+|--------------|-------|-------------------------------|
+| 0            | noop  | stay                          |
+| 1            | up    | row - 1                       |
+| 2            | down  | row + 1                       |
+| 3            | right | col + 1                       |
+| 4            | left  | col - 1                       |
+
+The joint action index is `a = m0 + 5 * m1 + 25 * m2` (robot 0 is the fastest
+digit), so robot j's move is `(a // 5**j) % 5`. `action_names[a]` is e.g.
+`"up/noop/left"` for robots 0/1/2.
+
+Collision rules, applied to the proposed squares until none applies:
+a move off the grid stays; two robots proposing one square both stay (a robot
+that stays keeps its square, so whoever moves onto it stays too); two robots
+that would swap both stay. Staying never creates a new conflict that cannot
+be resolved, because the current squares are distinct.
+
+Noise (Sec. 4.1): with probability `noise` (0.05) the joint action is replaced
+by a uniformly random joint action (which may be the same one).
+
+## Observation Space
+`observe(s)` is float32 `[1, S, S]` in [0, 1] (S = 32 by default), drawn with
+Pillow from an overlooking camera: robot j is a filled disc of grey level
+`LEVELS[j]`, its target a hollow square border of the same level, on black.
+`observe_u8` is the same picture as uint8, and `observe == observe_u8 / 255`.
+
+## State
+int64 `[6]`: `(p0, p1, p2, g0, g1, g2)`, the squares of the robots and of their
+targets, square = 4 * row + col. `key(s) = sum_j p_j 16^j + 4096 sum_j g_j 16^j`.
+
+## Rewards
+With `D(s) = sum_j |row(p_j) - row(g_j)| + |col(p_j) - col(g_j)|` the sum of the
+robots' shortest-path lengths (Manhattan distance: the grid has no walls),
+
+    r(s, a, s') = 1 / (1 + D(s'))
+
+so r lies in [1/19, 1] and equals 1 exactly when every robot is on its target.
+
+## Starting State (Delta)
+Targets are fixed (`targets`, default squares 15, 12, 3: each robot crosses the
+grid). Robot squares are drawn uniformly among all placements on three distinct
+squares, except the solved one.
+
+## Episode End
+Termination: all three robots are on their targets (r = 1). There is no
+truncation inside the simulator; callers cap episode lengths themselves.
+
+## Arguments
+`noise` (default 0.05), `targets` (three distinct squares), `obs_size` (a
+multiple of 4, default 32).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from PIL import Image, ImageDraw
+
+from sims.base import Simulator
+
+N_ROBOTS = 3
+SIDE = 4
+MOVES = ("noop", "up", "down", "right", "left")
+LEVELS = (255, 170, 95)  # grey level per robot in observations; distinct and far apart
+COLOURS = ((220, 50, 47), (38, 160, 60), (38, 110, 220))  # red, green, blue for people
+
+
+@njit(cache=True)
+def _moved(cell, m, side):
+    """The square that move m proposes from `cell` (a move off the grid stays)."""
+    r, c = cell // side, cell % side
+    if m == 1 and r > 0:
+        r -= 1
+    elif m == 2 and r < side - 1:
+        r += 1
+    elif m == 3 and c < side - 1:
+        c += 1
+    elif m == 4 and c > 0:
+        c -= 1
+    return r * side + c
+
+
+@njit(cache=True)
+def _resolve(p, d):
+    """Revert proposals d (in place) until no two robots share or swap squares."""
+    n = p.shape[0]
+    changed = True
+    while changed:
+        changed = False
+        for i in range(n):
+            for j in range(i + 1, n):
+                share = d[i] == d[j]
+                swap = d[i] == p[j] and d[j] == p[i]
+                if share or swap:
+                    if d[i] != p[i]:
+                        d[i] = p[i]
+                        changed = True
+                    if d[j] != p[j]:
+                        d[j] = p[j]
+                        changed = True
+
+
+@njit(cache=True)
+def _distance_sum(s, side):
+    """D(s): sum over robots of the Manhattan distance to the robot's target."""
+    n = s.shape[0] // 2
+    total = 0
+    for j in range(n):
+        p, g = s[j], s[n + j]
+        total += abs(p // side - g // side) + abs(p % side - g % side)
+    return total
+
+
+@njit(cache=True)
+def _step_batch_kernel(states, actions, u, noise, n_actions, side,
+                       out_states, out_rewards, out_terminal):
+    """Step K states at once. states/out_states int64 [K, 6], actions int64 [K],
+    u float64 [K, 2] uniforms (noise draw, random action), out_rewards float64 [K],
+    out_terminal bool [K]."""
+    n = states.shape[1] // 2
+    p = np.empty(n, np.int64)
+    d = np.empty(n, np.int64)
+    for k in range(states.shape[0]):
+        a = actions[k]
+        if u[k, 0] < noise:
+            a = min(int(u[k, 1] * n_actions), n_actions - 1)
+        for j in range(n):
+            p[j] = states[k, j]
+            d[j] = _moved(p[j], (a // 5 ** j) % 5, side)
+        _resolve(p, d)
+        for j in range(n):
+            out_states[k, j] = d[j]
+            out_states[k, n + j] = states[k, n + j]
+        dist = _distance_sum(out_states[k], side)
+        out_rewards[k] = 1.0 / (1.0 + dist)
+        out_terminal[k] = dist == 0
+
+
+def action_name(a: int) -> str:
+    """Name of joint action a, robot 0 first, e.g. 'up/noop/left'."""
+    return "/".join(MOVES[(a // 5 ** j) % 5] for j in range(N_ROBOTS))
+
+
+class Nav(Simulator):
+    """Three robots, a 4x4 grid, 125 joint actions (Sec. 4.2). See the module docstring."""
+
+    name = "nav"
+
+    def __init__(self, noise: float = 0.05, targets: tuple[int, int, int] = (15, 12, 3),
+                 obs_size: int = 32):
+        if not 0.0 <= noise <= 1.0:
+            raise ValueError(f"noise must be a number in [0, 1], got {noise!r}")
+        if len(set(targets)) != N_ROBOTS or not all(0 <= g < SIDE * SIDE for g in targets):
+            raise ValueError(f"targets must be {N_ROBOTS} distinct squares in [0, 15], "
+                             f"got {targets!r}")
+        if obs_size < SIDE or obs_size % SIDE:
+            raise ValueError(f"obs_size must be a positive multiple of 4, got {obs_size!r}")
+        self.noise = float(noise)
+        self.targets = np.array(targets, np.int64)
+        self.action_names = tuple(action_name(a) for a in range(5 ** N_ROBOTS))
+        self.state_shape = (2 * N_ROBOTS,)
+        self.state_dtype = np.dtype(np.int64)
+        self.obs_shape = (1, obs_size, obs_size)
+        self._cell = obs_size // SIDE
+        self._background = self._draw_targets()
+
+    # --- the model ------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        while True:
+            p = rng.choice(SIDE * SIDE, size=N_ROBOTS, replace=False).astype(np.int64)
+            if not np.array_equal(p, self.targets):
+                return np.concatenate([p, self.targets])
+
+    def step(self, state, action, rng):
+        s, r, t = self.step_batch(state[None], np.array([action], np.int64), rng)
+        return s[0], float(r[0]), bool(t[0])
+
+    def step_batch(self, states, actions, rng):
+        states = np.ascontiguousarray(states, np.int64)
+        actions = np.ascontiguousarray(actions, np.int64)
+        k = states.shape[0]
+        u = rng.random((k, 2))
+        out_s = np.empty_like(states)
+        out_r = np.empty(k, np.float64)
+        out_t = np.empty(k, np.bool_)
+        _step_batch_kernel(states, actions, u, self.noise, self.n_actions, SIDE,
+                           out_s, out_r, out_t)
+        return out_s, out_r, out_t
+
+    def is_terminal(self, state) -> bool:
+        return bool(np.array_equal(state[:N_ROBOTS], state[N_ROBOTS:]))
+
+    def reward(self, state) -> float:
+        """r = 1 / (1 + D(s)) of the module docstring, for a state reached by a step."""
+        return 1.0 / (1.0 + distance_sum(state))
+
+    # --- identity -------------------------------------------------------------------------
+    def key(self, state) -> int:
+        return int(self.keys(np.asarray(state)[None])[0])
+
+    def keys(self, states):
+        w = 16 ** np.arange(N_ROBOTS, dtype=np.int64)
+        s = np.asarray(states, np.int64)
+        return s[:, :N_ROBOTS] @ w + 4096 * (s[:, N_ROBOTS:] @ w)
+
+    # --- pictures -------------------------------------------------------------------------
+    def _box(self, cell: int, inset: int) -> tuple[int, int, int, int]:
+        r, c = divmod(int(cell), SIDE)
+        x0, y0 = c * self._cell + inset, r * self._cell + inset
+        return (x0, y0, x0 + self._cell - 1 - inset, y0 + self._cell - 1 - inset)
+
+    def _draw_targets(self, targets=None) -> Image.Image:
+        img = Image.new("L", self.obs_shape[1:], 0)
+        draw = ImageDraw.Draw(img)
+        for j, g in enumerate(self.targets if targets is None else targets):
+            draw.rectangle(self._box(g, 0), outline=LEVELS[j])
+        return img
+
+    def observe_u8(self, state) -> np.ndarray:
+        same = np.array_equal(state[N_ROBOTS:], self.targets)
+        img = self._background.copy() if same else self._draw_targets(state[N_ROBOTS:])
+        draw = ImageDraw.Draw(img)
+        for j in range(N_ROBOTS):
+            draw.ellipse(self._box(state[j], max(1, self._cell // 8)), fill=LEVELS[j])
+        return np.asarray(img, np.uint8)[None]
+
+    def render_rgb(self, state, size: int = 256) -> np.ndarray:
+        cell = size // SIDE
+        img = Image.new("RGB", (size, size), (245, 245, 240))
+        draw = ImageDraw.Draw(img)
+        for j, g in enumerate(state[N_ROBOTS:]):
+            r, c = divmod(int(g), SIDE)
+            tint = tuple(int(0.35 * v + 0.65 * 245) for v in COLOURS[j])
+            draw.rectangle((c * cell, r * cell, (c + 1) * cell - 1, (r + 1) * cell - 1), fill=tint)
+        for i in range(SIDE + 1):
+            draw.line((0, i * cell, size, i * cell), fill=(120, 120, 120), width=2)
+            draw.line((i * cell, 0, i * cell, size), fill=(120, 120, 120), width=2)
+        for j, p in enumerate(state[:N_ROBOTS]):
+            r, c = divmod(int(p), SIDE)
+            m = cell // 6
+            draw.ellipse((c * cell + m, r * cell + m, (c + 1) * cell - m, (r + 1) * cell - m),
+                         fill=COLOURS[j], outline=(30, 30, 30), width=2)
+            draw.text((c * cell + cell // 2 - 3, r * cell + cell // 2 - 5), str(j),
+                      fill=(255, 255, 255))
+        return np.asarray(img, np.uint8)
+
+
+def distance_sum(state) -> int:
+    """D(s) of the module docstring (plain Python, for tests and readers)."""
+    return sum(abs(int(p) // SIDE - int(g) // SIDE) + abs(int(p) % SIDE - int(g) % SIDE)
+               for p, g in zip(state[:N_ROBOTS], state[N_ROBOTS:], strict=True))
