@@ -6,3 +6,7 @@ class RefdopError(ValueError):
 
     The message is one line that names the bad value and what is allowed.
     """
+
+
+class NumericalError(RefdopError):
+    """Training produced a NaN or inf (loss or gradient). The message names the iteration."""
