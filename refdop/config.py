@@ -65,8 +65,8 @@ class Config:
                      lo=1)
     terminal: str = _f("absorbing", "TD target at a terminal s': 'absorbing' r/(1-gamma) or "
                        "'mask' r", choices=("absorbing", "mask"))
-    pi0: str = _f("random", "initial policy pi^0: uniform 'random' or 'greedy' in the untrained net",
-                  choices=("random", "greedy"))
+    pi0: str = _f("random", "initial policy pi^0: uniform 'random', or 'greedy' in the "
+                  "untrained network", choices=("random", "greedy"))
     beta1: float = _f(0.9, "Adam first-moment decay (Kingma & Ba default)",
                       lo=0.0, hi=1.0, hi_open=True)
     beta2: float = _f(0.999, "Adam second-moment decay (Kingma & Ba default)",
@@ -102,7 +102,8 @@ def _describe(f: dataclasses.Field) -> str:
     kind = "an integer" if f.type in ("int", int) else "a number"
     lo, hi = m["lo"], m["hi"]
     if lo is not None and hi is not None:
-        return f"{kind} in {'(' if m['lo_open'] else '['}{lo:g}, {hi:g}{')' if m['hi_open'] else ']'}"
+        left, right = "(" if m["lo_open"] else "[", ")" if m["hi_open"] else "]"
+        return f"{kind} in {left}{lo:g}, {hi:g}{right}"
     if lo is not None:
         return f"{kind} {'>' if m['lo_open'] else '>='} {lo:g}"
     return kind

@@ -1,0 +1,55 @@
+"""The evaluation protocol shared by every algorithm (our reading of Sec. 4).
+
+After each iteration i, the greedy policy pi^i is rolled out from a fixed set of
+`eval_episodes` start states for `eval_horizon` steps. The start states and the
+simulator's noise come from the run's `evaluation` seed stream, re-created for
+every evaluation: all iterations and all algorithms of one seed face the same
+start states and the same noise draws.
+
+The metric is the undiscounted cumulative shaped reward of each episode, as the
+paper's figures plot it. A terminal state is absorbing: once reached, it pays its
+reward at every remaining step of the horizon, so reaching the goal early is never
+worth less than hovering beside it. Success = the goal was reached.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from refdop.seeding import generator
+
+
+def start_states(sim, n: int, seq: np.random.SeedSequence) -> np.ndarray:
+    """The fixed evaluation start states: [n, *state_shape], drawn from Delta."""
+    rng = generator(seq)
+    return np.stack([sim.reset(rng) for _ in range(n)])
+
+
+def evaluate(sim, policy, episodes: int, horizon: int,
+             seq: np.random.SeedSequence) -> dict[str, float | list[float]]:
+    """Roll `policy` out from the fixed start states; return the episode metrics.
+
+    Returns:
+        reward: mean over episodes of the cumulative reward (sum over `horizon` steps).
+        reward_std: its standard deviation over episodes.
+        success: fraction of episodes that reached a terminal state.
+        episode_rewards: the per-episode cumulative rewards.
+    """
+    starts_seq, noise_seq, policy_seq = seq.spawn(3)
+    states = start_states(sim, episodes, starts_seq)
+    noise_rng, policy_rng = generator(noise_seq), generator(policy_seq)
+    total = np.zeros(episodes)
+    done = np.zeros(episodes, bool)
+    goal_reward = np.zeros(episodes)
+    for _ in range(horizon):
+        # Every episode steps every time, finished or not, so that the noise draws of
+        # each episode do not depend on when the others finish.
+        actions = np.asarray(policy.act(states, policy_rng), np.int64)
+        nxt, r, term = sim.step_batch(states, actions, noise_rng)
+        total += np.where(done, goal_reward, r)
+        states = np.where(done.reshape((-1,) + (1,) * (states.ndim - 1)), states, nxt)
+        newly = term & ~done
+        goal_reward[newly] = r[newly]
+        done |= term
+    return {"reward": float(total.mean()), "reward_std": float(total.std()),
+            "success": float(done.mean()), "episode_rewards": [float(x) for x in total]}

@@ -1,0 +1,67 @@
+"""The paper's figure for one task (Fig. 3-5): rewards and explored states per iteration.
+
+(a) Rewards: the mean cumulative evaluation reward over seeds as a dotted line,
+    with a band of +- one standard deviation over seeds.
+(b) States: per iteration one bar per algorithm. Its height is the total number
+    of explored states so far; its top, in grey, the states new in iteration i.
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on a server or in CI
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLOURS = {"dop": "#d62728", "vanilla-uct": "#1f77b4", "random-uct": "#2ca02c"}
+LABELS = {"dop": "DOP", "vanilla-uct": "vanilla-UCT", "random-uct": "random-UCT"}
+
+
+def summarise(runs: list[list[dict]]) -> dict[str, np.ndarray]:
+    """Per-iteration statistics over seeds. runs[seed][iteration-1] is a metrics dict.
+
+    Returns arrays [I]: reward_mean, reward_std (over seeds), states_mean, new_mean.
+    Only the iterations every seed has finished are kept.
+    """
+    n = min(len(r) for r in runs)
+    reward = np.array([[r[i]["reward"] for i in range(n)] for r in runs])
+    states = np.array([[r[i]["states_explored"] for i in range(n)] for r in runs], float)
+    new = np.array([[r[i]["states_new"] for i in range(n)] for r in runs], float)
+    return dict(reward_mean=reward.mean(0), reward_std=reward.std(0),
+                states_mean=states.mean(0), new_mean=new.mean(0))
+
+
+def make_figure(task: str, by_algo: dict[str, list[list[dict]]], path: str) -> None:
+    """Write the two-panel figure for `task` to `path` (PNG)."""
+    fig, (ax_r, ax_s) = plt.subplots(2, 1, figsize=(7.0, 7.0), sharex=True)
+    algos = list(by_algo)
+    width = 0.8 / max(1, len(algos))
+    n_seeds = max(len(v) for v in by_algo.values())
+    for k, algo in enumerate(algos):
+        s = summarise(by_algo[algo])
+        it = np.arange(1, len(s["reward_mean"]) + 1)
+        colour = COLOURS.get(algo, f"C{k}")
+        label = LABELS.get(algo, algo)
+        ax_r.plot(it, s["reward_mean"], ":", marker="o", ms=3, color=colour, label=label)
+        ax_r.fill_between(it, s["reward_mean"] - s["reward_std"],
+                          s["reward_mean"] + s["reward_std"], color=colour, alpha=0.2, lw=0)
+        x = it + (k - (len(algos) - 1) / 2) * width
+        old = s["states_mean"] - s["new_mean"]
+        ax_s.bar(x, old, width, color=colour, label=label)
+        ax_s.bar(x, s["new_mean"], width, bottom=old, color="0.6",
+                 label="new in iteration i" if k == 0 else None)
+    ax_r.set_ylabel("cumulative reward")
+    ax_r.set_title(f"(a) Rewards: {task}, mean +- std over {n_seeds} seed(s)")
+    ax_r.legend(loc="lower right", fontsize=8)
+    ax_r.grid(alpha=0.3)
+    ax_s.set_ylabel("explored states")
+    ax_s.set_xlabel("iteration i")
+    ax_s.set_title("(b) States: total explored; grey = new in iteration i")
+    ax_s.legend(loc="upper left", fontsize=8)
+    ax_s.grid(alpha=0.3, axis="y")
+    ax_s.set_xticks(np.arange(1, max(len(summarise(v)["reward_mean"])
+                                     for v in by_algo.values()) + 1))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,118 @@
+"""The command line: `python -m refdop.run TASK [options]`.
+
+    python -m refdop.run nav                                   # DOP, the paper's setup
+    python -m refdop.run nav --algo vanilla-uct,random-uct,dop # the paper's comparison
+    python -m refdop.run fetch --seeds 2 --set T=5 --out runs/x
+
+It runs every (algo, seed) pair, prints a progress bar and a per-iteration table,
+and writes to the output directory:
+
+    results.jsonl        one line per (task, algo, seed, iteration), flushed at once
+    figure.png           the paper-style figure (rewards; explored states)
+    qnet-seed<S>.npz     DOP's trained Q-network, one per seed
+
+Re-running with the same --out resumes: finished runs are skipped, unfinished
+ones are recomputed from their seed and only their missing iterations appended.
+Bad input gets one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from refdop import config as cfg
+from refdop.errors import RefdopError
+
+DEFAULT_SEEDS = 3
+TASKS = ("nav", "fetch", "handover")
+ALGOS = ("dop", "vanilla-uct", "random-uct")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, as for every other bad input
+        raise RefdopError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="python -m refdop.run", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run DOP (Riccio et al., AAMAS 2018) and its UCT baselines on a task, "
+                    "and write results.jsonl, figure.png and checkpoints.",
+        epilog=f"tasks: {', '.join(TASKS)}\nalgorithms: {', '.join(ALGOS)}\n\n"
+               "config keys (--set key=value; defaults are the paper's, Sec. 4.1; "
+               "per-task presets: " + "; ".join(f"{t}: {v}" for t, v in cfg.PRESETS.items())
+               + "):\n" + cfg.help_table())
+    p.add_argument("task", help=f"one of {', '.join(TASKS)}")
+    p.add_argument("--algo", default="dop",
+                   help="comma-separated algorithms, e.g. vanilla-uct,random-uct,dop "
+                        "(default: dop)")
+    p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
+                   help=f"number of seeds per algorithm (default {DEFAULT_SEEDS}; the paper "
+                        "averages 10)")
+    p.add_argument("--seed", type=int, default=0, help="first seed; N runs use S..S+N-1")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="iterations I (default: the task's preset)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (repeatable)")
+    p.add_argument("--out", default=None, help="output directory "
+                   "(default runs/<task>-<algos>-<timestamp>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
+    return p
+
+
+def resolve(args) -> tuple[cfg.Config, list[str]]:
+    """The validated config and algorithm list of the parsed arguments."""
+    if args.task not in TASKS:
+        raise RefdopError(f"unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
+    config = cfg.with_overrides(cfg.preset(args.task), args.set)
+    if args.iterations is not None:
+        config = cfg.with_overrides(config, [f"iterations={args.iterations}"])
+    algos = [a.strip() for a in args.algo.split(",") if a.strip()]
+    for a in algos:
+        if a not in ALGOS:
+            raise RefdopError(f"unknown algo {a!r}; choose from {', '.join(ALGOS)}")
+    if not algos or len(set(algos)) != len(algos):
+        raise RefdopError(f"--algo must list distinct algorithms, got {args.algo!r}")
+    if args.seeds < 1:
+        raise RefdopError(f"--seeds must be an integer >= 1, got {args.seeds}")
+    if args.seed < 0:
+        raise RefdopError(f"--seed must be an integer >= 0, got {args.seed}")
+    return config, algos
+
+
+def prepare_out(path: str | None, task: str, algos: list[str]) -> str:
+    if path is None:
+        path = os.path.join("runs", f"{task}-{'+'.join(algos)}-{time.strftime('%Y%m%d-%H%M%S')}")
+    try:
+        os.makedirs(path, exist_ok=True)
+        with open(os.path.join(path, "results.jsonl"), "a", encoding="utf-8"):
+            pass
+    except OSError as e:
+        raise RefdopError(f"cannot write to --out {path!r}: {e.strerror or e}") from None
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        config, algos = resolve(args)
+        out = prepare_out(args.out, args.task, algos)
+        from refdop.sweep import Sweep  # heavy imports only after the input is checked
+
+        Sweep(args.task, algos, config, list(range(args.seed, args.seed + args.seeds)), out,
+              quiet=args.quiet).run()
+    except RefdopError as e:
+        print(f"refdop: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\nrefdop: interrupted; what finished is in results.jsonl, and the same "
+              "command resumes", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,9 @@
+"""UCT_DOP and its baselines (Sec. 3.2): the tree, Eq. 2, Eq. 3, one search call."""
+
+from refdop.search.admissible import admissible_set
+from refdop.search.explored import ExploredStates, ImageKeyer
+from refdop.search.tree import ROOT, UNEXPANDED, Tree
+from refdop.search.uct import VARIANTS, Search, SearchParams, SearchResult, Transitions
+
+__all__ = ["ROOT", "UNEXPANDED", "VARIANTS", "ExploredStates", "ImageKeyer", "Search",
+           "SearchParams", "SearchResult", "Transitions", "Tree", "admissible_set"]

@@ -1,0 +1,240 @@
+"""One search call UCT_DOP(s_t, lambda_i, eps_A): Sec. 3.2 step 2, Algorithm 1 line 2.
+
+The same code serves three algorithms; they differ only in the candidate set
+a node may expand, and in the value term of Eq. 3:
+
+    variant        candidates at a node             value term in Eq. 3
+    dop            the admissible set of Eq. 2      Q_theta(s, a)
+    vanilla-uct    every action                     mean backed-up return
+    random-uct     one uniformly random action      mean backed-up return
+
+One descent from s_t, for h = 1 .. H (the paper's s_{t+(h-1)} is `s` below):
+
+    (a) candidates  : as in the table; each candidate (s, a) not expanded before is
+                      expanded: one simulator step, whose child state is explored
+    (b) select      : a*_h = argmax_{a in candidates} value(a) + C sqrt(log sum eta / eta)
+        execute     : s' ~ step(s, a*_h), a fresh simulator sample; (s, a*, s', r) is
+                      one of the transitions returned
+    (c) roll out    : M roll-outs from s' with the epsilon-greedy pi^{i-1}, until a
+                      terminal state or `rollout_cap` steps
+        back up     : the M discounted returns along s_t .. s' (tree.backup)
+
+A descent ends early at a terminal s'. `descents` descents run per call (default 1,
+our reading of Sec. 3.2); all of their executed transitions are returned.
+
+The search meets the network and the simulator only through arguments:
+`sim` (a sims.base.Simulator), `q_fn(states [K, ...]) -> float [K, A]`
+(Q_theta; DOP only) and `rollout_policy(states [K, ...], rng) -> int64 [K]`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from refdop.search import tree as T
+from refdop.search.admissible import admissible_set
+from refdop.search.explored import ExploredStates
+
+VARIANTS = ("dop", "vanilla-uct", "random-uct")
+
+
+def terminal_value(r: np.ndarray | float, gamma: float, mode: str):
+    """V(s) of a terminal state s entered with reward r (PAPER_NOTES: terminal states).
+
+        absorbing: V = r / (1 - gamma)   (the goal repeats forever, paying r)
+        mask:      V = 0
+    """
+    return np.asarray(r, np.float64) / (1.0 - gamma) if mode == "absorbing" else \
+        np.zeros_like(np.asarray(r, np.float64))
+
+
+@dataclass
+class Transitions:
+    """A batch of transitions (s_t, a_t, s_{t+1}, r_{t+1}, terminal): arrays with length n."""
+
+    states: np.ndarray       # [n, *state_shape]
+    actions: np.ndarray      # int64 [n]
+    rewards: np.ndarray      # float64 [n]
+    next_states: np.ndarray  # [n, *state_shape]
+    terminals: np.ndarray    # bool [n]
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @classmethod
+    def concat(cls, parts: list[Transitions], state_shape, state_dtype) -> Transitions:
+        if not parts:
+            e = np.empty((0, *state_shape), state_dtype)
+            return cls(e, np.empty(0, np.int64), np.empty(0), e.copy(), np.empty(0, bool))
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in ("states", "actions", "rewards", "next_states", "terminals")))
+
+
+@dataclass(frozen=True)
+class SearchParams:
+    """The meta-parameters one search call reads (a view of refdop.config.Config)."""
+
+    H: int = 4
+    M: int = 3
+    C: float = 0.7
+    gamma: float = 0.8
+    eps_A: float = 0.3
+    eps_mode: str = "offset"
+    rollout_cap: int = 10
+    descents: int = 1
+    terminal: str = "absorbing"
+    keep_rollouts: bool = False
+
+    @classmethod
+    def from_config(cls, c) -> SearchParams:
+        return cls(H=c.H, M=c.M, C=c.C, gamma=c.gamma, eps_A=c.eps_A, eps_mode=c.eps_mode,
+                   rollout_cap=c.rollout_cap, descents=c.descents, terminal=c.terminal,
+                   keep_rollouts=c.dataset_rollouts)
+
+
+@dataclass
+class SearchResult:
+    executed: Transitions  # the executed path(s): H transitions per descent, fewer at a terminal
+    rollouts: Transitions  # roll-out transitions, recorded only when params.keep_rollouts
+
+
+class Search:
+    """The persistent search state of one run: tree, explored states and counters.
+
+    Attributes:
+        tree: refdop.search.tree.Tree, the statistics shared by all calls.
+        explored: ExploredStates, every state key the search generated.
+        nodes_expanded: (node, action) expansions so far (one simulator step each).
+        sim_calls: simulator steps so far (expansions, executions and roll-outs).
+    """
+
+    def __init__(self, sim, variant: str, params: SearchParams, key_fn=None,
+                 capacity: int = 4096):
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
+        self.sim, self.variant, self.params = sim, variant, params
+        self.key_fn = key_fn if key_fn is not None else sim.keys
+        self.tree = T.Tree(sim.n_actions, capacity)
+        self.explored = ExploredStates()
+        self.nodes_expanded = 0
+        self.sim_calls = 0
+        self._cand_sum = self._cand_nodes = 0
+
+    def start_iteration(self) -> None:
+        """Reset the per-iteration statistics (candidates_mean)."""
+        self._cand_sum = self._cand_nodes = 0
+
+    def candidates_mean(self) -> float:
+        """Mean candidate-set size |A~| over the nodes searched since start_iteration."""
+        return self._cand_sum / self._cand_nodes if self._cand_nodes else 0.0
+
+    # --- helpers --------------------------------------------------------------------------
+    def _node(self, states, depth, terminals) -> np.ndarray:
+        keys = self.key_fn(states)
+        self.explored.add(keys)
+        return self.tree.nodes_for(keys, depth, terminals)
+
+    def _candidates(self, n, s, lam, rng, q_fn):
+        """Step (a): the candidate mask [A] and the value term [A] of node n."""
+        tr, A = self.tree, self.sim.n_actions
+        if self.variant == "dop":
+            q = np.asarray(q_fn(s[None])[0], np.float64)
+            mask = admissible_set(q, lam, self.params.eps_A, self.params.eps_mode, rng)
+            tr.q[n] = q
+            value = q
+        else:
+            if self.variant == "vanilla-uct":
+                mask = np.ones(A, bool)
+            else:
+                mask = np.zeros(A, bool)
+                mask[rng.integers(A)] = True
+            value = T.mean_values(tr.eta[n], tr.edge_value_sum[n])
+        tr.candidate[n] = mask
+        self._cand_sum += int(mask.sum())
+        self._cand_nodes += 1
+        return mask, value
+
+    def _expand(self, n, s, mask, depth, rng) -> None:
+        """Expand the candidates of node n that have no child yet: one step each."""
+        tr = self.tree
+        todo = np.flatnonzero(mask & (tr.child[n] == T.UNEXPANDED))
+        if todo.size == 0:
+            return
+        nxt, r, term = self.sim.step_batch(np.repeat(s[None], todo.size, 0), todo, rng)
+        children = self._node(nxt, depth + 1, term)
+        tr = self.tree  # _node may have grown (reallocated) the tree
+        tr.child[n, todo] = children
+        tr.edge_reward[n, todo] = r
+        self.nodes_expanded += todo.size
+        self.sim_calls += todo.size
+
+    def _rollouts(self, s, rng, policy, record: list) -> np.ndarray:
+        """Step (c): M roll-outs from s in lockstep; their discounted returns [M]."""
+        p = self.params
+        states = np.repeat(s[None], p.M, 0)
+        G, disc = np.zeros(p.M), np.ones(p.M)
+        alive = np.ones(p.M, bool)
+        for _ in range(p.rollout_cap):
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            a = np.asarray(policy(states[idx], rng), np.int64)
+            nxt, r, term = self.sim.step_batch(states[idx], a, rng)
+            self.sim_calls += idx.size
+            self.explored.add(self.key_fn(nxt))
+            if p.keep_rollouts:
+                record.append(Transitions(states[idx].copy(), a, r, nxt, term))
+            G[idx] += disc[idx] * r
+            disc[idx] *= p.gamma
+            G[idx] += np.where(term, disc[idx] * terminal_value(r, p.gamma, p.terminal), 0.0)
+            states[idx] = nxt
+            alive[idx[term]] = False
+        return G
+
+    # --- one call -------------------------------------------------------------------------
+    def run(self, s_t: np.ndarray, lam: float, rng: np.random.Generator, q_fn=None,
+            rollout_policy=None) -> SearchResult:
+        """UCT_DOP(s_t, lambda, eps_A): `descents` descents of depth H from s_t."""
+        p, sim = self.params, self.sim
+        if self.variant == "dop" and q_fn is None:
+            raise ValueError("the dop variant needs q_fn (Q_theta)")
+        if rollout_policy is None:
+            def rollout_policy(states, g):
+                return g.integers(0, sim.n_actions, len(states))
+        executed, rolled = [], []
+        path_nodes = np.empty(p.H + 1, np.int32)
+        path_actions = np.empty(p.H, np.int64)
+        path_rewards = np.empty(p.H, np.float64)
+        for _ in range(p.descents if not sim.is_terminal(s_t) else 0):
+            s = np.array(s_t, copy=True)
+            path_nodes[0] = self._node(s[None], 0, np.array([sim.is_terminal(s)]))[0]
+            for h in range(1, p.H + 1):
+                n = path_nodes[h - 1]
+                mask, value = self._candidates(n, s, lam, rng, q_fn)            # (a)
+                self._expand(n, s, mask, h - 1, rng)
+                tr = self.tree
+                a = int(T.select_action(value, tr.eta[n], mask, p.C, rng.random()))  # (b)
+                s2, r, term = sim.step(s, a, rng)
+                self.sim_calls += 1
+                n2 = self._node(s2[None], h, np.array([term]))[0]
+                self.tree.child[n, a] = n2
+                self.tree.edge_reward[n, a] = r
+                executed.append(Transitions(s[None].copy(), np.array([a]), np.array([r]),
+                                            s2[None].copy(), np.array([term])))
+                path_nodes[h], path_actions[h - 1], path_rewards[h - 1] = n2, a, r
+                if term:                                                        # (c)
+                    G = np.full(p.M, float(terminal_value(r, p.gamma, p.terminal)))
+                else:
+                    G = self._rollouts(s2, rng, rollout_policy, rolled)
+                tr = self.tree
+                T.backup(path_nodes, path_actions, path_rewards, h, G, p.gamma,
+                         tr.node_visits, tr.node_value_sum, tr.node_terminations, tr.eta,
+                         tr.edge_value_sum)
+                s = s2
+                if term:
+                    break
+        shape, dtype = sim.state_shape, sim.state_dtype
+        return SearchResult(Transitions.concat(executed, shape, dtype),
+                            Transitions.concat(rolled, shape, dtype))

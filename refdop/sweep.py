@@ -1,0 +1,161 @@
+"""A sweep: every (algo, seed) of one task, resumable, with progress, table and figure.
+
+Seeds of one algorithm run in lockstep (iteration 1 of every seed, then iteration
+2, ...), so that the table can print the mean and std over seeds after each
+iteration. Every record is appended to results.jsonl as soon as it exists.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+from tqdm import tqdm
+
+import sims
+from refdop import config as cfg
+from refdop.dop import History, iterate_run
+from refdop.errors import RefdopError
+from refdop.figure import LABELS, make_figure
+from refdop.results import ResultsFile, config_mismatch, record_line
+
+
+def _normalised(x):
+    """x as it reads back from JSON, for comparing a recomputed record with a stored one."""
+    return json.loads(json.dumps(x, sort_keys=True))
+
+
+class Sweep:
+    def __init__(self, task: str, algos: list[str], config: cfg.Config, seeds: list[int],
+                 out: str, quiet: bool = False):
+        self.task, self.algos, self.config, self.seeds, self.out = task, algos, config, seeds, out
+        self.quiet = quiet
+        self.results = ResultsFile(os.path.join(out, "results.jsonl"))
+        self.conf_dict = cfg.to_dict(config)
+        self.metrics: dict[str, dict[int, list[dict]]] = {a: {} for a in algos}
+
+    # --- output ---------------------------------------------------------------------------
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            tqdm.write(text, file=sys.stdout)
+
+    def _row(self, algo: str, i: int, recs: list[dict], secs: float) -> str:
+        r = np.array([m["reward"] for m in recs])
+        states = np.array([m["states_explored"] for m in recs])
+        new = np.array([m["states_new"] for m in recs])
+        data = [m["dataset"] for m in recs]
+        ds = f"{np.mean(data):7.0f}" if data[0] is not None else "      -"
+        return (f"{LABELS.get(algo, algo):>11}  {i:>4}  {r.mean():7.2f} ± {r.std():5.2f}  "
+                f"{np.mean([m['success'] for m in recs]):6.0%}  {states.mean():8.0f} "
+                f"(+{new.mean():6.0f})  {ds}  {secs:6.1f}")
+
+    def _header(self) -> str:
+        return (f"{'algo':>11}  {'iter':>4}  {'reward (mean ± std)':>15}  {'success':>6}  "
+                f"{'states explored (new)':>18}  {'dataset':>7}  {'sec':>6}")
+
+    # --- the runs -------------------------------------------------------------------------
+    def _stored(self, algo: str):
+        stored = self.results.load()
+        out = {}
+        for seed in self.seeds:
+            rows = stored.get((self.task, algo, seed), {})
+            if rows:
+                any_row = next(iter(rows.values()))
+                diff = config_mismatch(any_row["config"], self.conf_dict)
+                if diff:
+                    raise RefdopError(f"{self.results.path} holds {algo} seed {seed} made with "
+                                      f"another config ({diff}); choose another --out")
+            out[seed] = rows
+        return out
+
+    def _run_algo(self, algo: str, sim, bar) -> None:
+        stored = self._stored(algo)
+        I = self.config.iterations
+        done = [s for s in self.seeds if len(stored[s]) == I]
+        todo = [s for s in self.seeds if s not in done]
+        for s in done:
+            self.metrics[algo][s] = [stored[s][i]["metrics"] for i in range(1, I + 1)]
+            bar.update(I)
+        if done:
+            self._say(f"{LABELS.get(algo, algo)}: seeds {done} already finished in "
+                      f"{self.out}; skipped")
+        histories = {s: History(self.task, algo, s, self.config) for s in todo}
+        gens = {s: iterate_run(sim, self.config, s, algo, histories[s]) for s in todo}
+        for s in todo:
+            self.metrics[algo][s] = []
+        for i in range(1, I + 1):
+            secs = 0.0
+            for s in todo:
+                rec = next(gens[s])
+                m = _normalised(rec.metrics)
+                secs += rec.timing["total"]
+                if i in stored[s]:
+                    if stored[s][i]["metrics"] != m:
+                        raise RefdopError(f"{self.results.path}: resumed {algo} seed {s} "
+                                          f"iteration {i} differs from the stored result (was "
+                                          "the code or an installed package changed?); "
+                                          "choose another --out")
+                else:
+                    self.results.append(record_line(self.task, algo, s, i, m, rec.timing,
+                                                    self.conf_dict))
+                self.metrics[algo][s].append(m)
+                bar.update(1)
+            self._say(self._row(algo, i, [self.metrics[algo][s][i - 1] for s in self.seeds],
+                                secs))
+        for s in todo:
+            for _ in gens[s]:  # run the generator to its end: it fills in the history
+                pass
+            self._save_checkpoint(histories[s])
+
+    def _save_checkpoint(self, h: History) -> None:
+        if h.net is None:
+            return
+        from refdop.nn.checkpoint import save_checkpoint
+
+        save_checkpoint(os.path.join(self.out, f"qnet-seed{h.seed}.npz"), h.net,
+                        config=self.conf_dict, extra=dict(task=h.task, seed=h.seed))
+
+    def run(self) -> None:
+        sim = sims.make(self.task, noise=self.config.noise)
+        total = len(self.algos) * len(self.seeds) * self.config.iterations
+        if len(self.seeds) < 10:
+            self._say(f"{self.task}: {', '.join(self.algos)} x {len(self.seeds)} seeds "
+                      f"({self.seeds[0]}..{self.seeds[-1]}), {self.config.iterations} "
+                      f"iterations. The paper averages 10 seeds; use --seeds 10 for that.")
+        self._say(self._header())
+        with tqdm(total=total, desc=self.task, unit="it", disable=self.quiet,
+                  file=sys.stderr, leave=False) as bar:
+            for algo in self.algos:
+                self._run_algo(algo, sim, bar)
+                self.figure()
+        self._say(self.summary())
+
+    def figure(self) -> str:
+        path = os.path.join(self.out, "figure.png")
+        by_algo = {a: [self.metrics[a][s] for s in self.seeds if self.metrics[a].get(s)]
+                   for a in self.algos if self.metrics[a]}
+        if by_algo:
+            make_figure(self.task, by_algo, path)
+        return path
+
+    def summary(self) -> str:
+        lines = ["", f"Summary ({self.task}, after {self.config.iterations} iterations, "
+                     f"mean over {len(self.seeds)} seed(s)):"]
+        final = {}
+        for a in self.algos:
+            last = [self.metrics[a][s][-1] for s in self.seeds]
+            r = np.array([m["reward"] for m in last])
+            st = np.mean([m["states_explored"] for m in last])
+            final[a] = st
+            lines.append(f"  {LABELS.get(a, a):>11}: cumulative reward {r.mean():.2f} ± "
+                         f"{r.std():.2f} (max {self.config.eval_horizon}), goal reached in "
+                         f"{np.mean([m['success'] for m in last]):.0%} of evaluation "
+                         f"episodes, {st:.0f} states explored")
+        if "dop" in final and "vanilla-uct" in final and final["vanilla-uct"] > 0:
+            lines.append(f"  DOP explored {1 - final['dop'] / final['vanilla-uct']:.0%} fewer "
+                         "states than vanilla-UCT (the paper reports ~45% on nav).")
+        lines.append(f"  Results: {self.results.path}\n  Figure:  "
+                     f"{os.path.join(self.out, 'figure.png')}")
+        return "\n".join(lines)

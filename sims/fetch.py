@@ -1,0 +1,367 @@
+"""Fetching: a 7-link arm fetches a glass upright while avoiding a plant (Sec. 4.3).
+
+## Description
+A planar 7-link arm with revolute joints (`sims.fetch_ik`: link lengths `LINKS`,
+joint limits `Q_LO`/`Q_HI`) stands on a table. Its chain lies in the vertical x-z
+plane (x forward, z up); the base rides on a lateral rail along y (y to the robot's
+left), so the whole plane shifts sideways, and the gripper has a wrist yaw psi about
+the vertical axis. The end-effector pose is a lattice point
+
+    (x, y, z) = origin + 0.05 m * (ix, iy, iz),  phi = 15 deg * (ip - 4),  psi = 15 deg * (iw - 4)
+
+with x in [0.20, 0.90], y in [-0.30, 0.30], z in [0.05, 0.60], pitch phi and yaw psi in
+[-60, 60] deg. The joint angles are the damped-least-squares IK solution of
+(x, z, phi) (formula in `sims.fetch_ik`), solved once for every lattice pose when the
+simulator is built, so a step is a lattice move plus a table lookup. The scene holds
+a glass (the target, grasp point `target`) and a plant (the obstacle, a vertical
+cylinder `plant`).
+
+## Action Space
+10 discrete actions, the paper's names in the paper's order (the paper lists
+yaw-turn-left twice; we read the second as yaw-turn-right):
+
+| a | name             | effect      | a | name              | effect       |
+|---|------------------|-------------|---|-------------------|--------------|
+| 0 | arm-up           | iz + 1      | 5 | arm-left          | iy + 1 (+y)  |
+| 1 | arm-down         | iz - 1      | 6 | pitch-turn-left   | ip + 1 (up)  |
+| 2 | arm-forward      | ix + 1      | 7 | pitch-turn-right  | ip - 1       |
+| 3 | arm-backward     | ix - 1      | 8 | yaw-turn-left     | iw + 1 (ccw) |
+| 4 | arm-right        | iy - 1 (-y) | 9 | yaw-turn-right    | iw - 1       |
+
+There is no roll, as in the paper. A move is rejected (the arm stays put) when it
+leaves the lattice, when the IK error of the new pose is above `IK_TOL`, or when a
+link of the new configuration meets the plant or goes below the table
+(`sims.fetch_ik.collides`). Noise (Sec. 4.1): with probability `noise` (0.05) the
+action is replaced by a uniformly random action (which may be the same one).
+
+## Observation Space
+uint8 `[3, S, S]` (S = 32 by default), drawn with Pillow: the overlooking camera as
+three orthographic views, one per channel, on black. Channel 0, top (x right, +y
+up): plant disc, glass disc, the arm's plane as a line from the base to the
+end-effector, the gripper as a segment along its yaw. Channel 1, side (x right, z
+up): table, plant, glass, the 7-link chain. Channel 2, front (-y right, z up):
+table, plant, glass, the arm's plane and the end-effector. `observe` is observe_u8 / 255.
+
+## State
+int64 `[5]`: `(ix, iy, iz, ip, iw)`, the lattice indices of the end-effector pose;
+`joint_angles(state)` gives q. `key(s) = (((ix*13 + iy)*12 + iz)*9 + ip)*9 + iw`.
+
+## Rewards
+With d_t = |p - p_target| and d_o = |p - c_plant| (metres; c_plant is the centre of
+the plant's cylinder), r(s, a, s') = sum_k w_k c_k(s') over `reward_components`:
+
+| component  | c_k                       | w_k  |
+|------------|---------------------------|------|
+| "target"   | 1 / (1 + d_t / 0.1)       | 0.55 |
+| "obstacle" | min(1, d_o / 0.4)         | 0.15 |
+| "pitch"    | 1 / (1 + abs(phi) / 15deg)| 0.15 |
+| "yaw"      | 1 / (1 + abs(psi) / 15deg)| 0.15 |
+
+Every component lies in [0, 1] and the weights sum to 1, so r lies in [0, 1].
+
+## Starting State (Delta)
+A pose drawn uniformly among all valid, non-terminal lattice poses.
+
+## Episode End
+Termination: the glass is reached upright: d_t <= 0.025 m (half a lattice step)
+and abs(phi), abs(psi) <= 7.5 deg (half an angle step), i.e. the end-effector is on the
+glass's lattice node with pitch = yaw = 0. No truncation inside the simulator.
+
+## Arguments
+`noise` (default 0.05), `target` (grasp point (x, y, z), default (0.70, 0.15, 0.10),
+on the lattice), `plant` ((x, y, radius, height), default (0.50, 0.00, 0.08, 0.35)),
+`obs_size` (default 32).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+from PIL import Image, ImageDraw
+
+from sims import fetch_ik
+from sims.base import Simulator
+
+ACTIONS = ("arm-up", "arm-down", "arm-forward", "arm-backward", "arm-right", "arm-left",
+           "pitch-turn-left", "pitch-turn-right", "yaw-turn-left", "yaw-turn-right")
+#: state coordinate each action moves, and by how much (state = ix, iy, iz, ip, iw)
+AXIS = np.array([2, 2, 0, 0, 1, 1, 3, 3, 4, 4], np.int64)
+DELTA = np.array([1, -1, 1, -1, -1, 1, 1, -1, 1, -1], np.int64)
+DIMS = np.array([15, 13, 12, 9, 9], np.int64)
+ORIGIN = np.array([0.20, -0.30, 0.05])  # (x, y, z) of lattice index 0, metres
+STEP = 0.05  # lattice step, metres
+ANGLE_STEP = math.radians(15.0)
+COMPONENTS = ("target", "obstacle", "pitch", "yaw")
+WEIGHTS = np.array([0.55, 0.15, 0.15, 0.15])
+SCALES = np.array([0.1, 0.4])  # distance scale of "target", saturation of "obstacle"
+#: the camera's field, metres: x in [-0.1, 1.0], y in [-0.55, 0.55], z in [-0.05, 1.05]
+VIEW = (-0.1, 0.55, 1.05, 1.1)  # x_min, y_max, z_max, side length
+
+
+@lru_cache(maxsize=4)
+def _ik_table() -> tuple[np.ndarray, np.ndarray]:
+    """q [NX, NZ, NP, 7] and IK error [NX, NZ, NP] of every (x, z, phi) lattice pose."""
+    ix, iz, ip = np.meshgrid(np.arange(DIMS[0]), np.arange(DIMS[2]), np.arange(DIMS[3]),
+                             indexing="ij")
+    t = np.stack([ORIGIN[0] + STEP * ix, ORIGIN[2] + STEP * iz,
+                  ANGLE_STEP * (ip - DIMS[3] // 2)], axis=-1)
+    q, err = fetch_ik.dls_ik(t.reshape(-1, 3))
+    return q.reshape(*t.shape[:3], 7), err.reshape(t.shape[:3])
+
+
+@njit(cache=True)
+def _reward_terminal(s, origin, step, angle_step, mid, goal, centre, scales, weights,
+                     reach_tol):
+    """(r, terminal) of pose s = (ix, iy, iz, ip, iw): the module docstring's table."""
+    dt2 = 0.0
+    do2 = 0.0
+    for i in range(3):
+        p = origin[i] + step * s[i]
+        dt2 += (p - goal[i]) ** 2
+        do2 += (p - centre[i]) ** 2
+    dt = math.sqrt(dt2)
+    kp = abs(s[3] - mid[0])
+    kw = abs(s[4] - mid[1])
+    r = (weights[0] / (1.0 + dt / scales[0]) + weights[1] * min(1.0, math.sqrt(do2) / scales[1])
+         + weights[2] / (1.0 + kp) + weights[3] / (1.0 + kw))
+    return r, dt <= reach_tol and kp * angle_step <= 0.5 * angle_step \
+        and kw * angle_step <= 0.5 * angle_step
+
+
+@njit(cache=True)
+def _step_batch_kernel(states, actions, u, noise, axis, delta, dims, valid, origin, step,
+                       angle_step, goal, centre, scales, weights, reach_tol,
+                       out_states, out_rewards, out_terminal):
+    """Step K poses. states/out_states int64 [K, 5], actions int64 [K], u float64 [K, 2]
+    (noise draw, random action), valid bool [NX, NY, NZ, NP]; out_rewards float64 [K],
+    out_terminal bool [K]."""
+    n_actions = axis.shape[0]
+    mid = np.empty(2, np.int64)
+    mid[0] = dims[3] // 2
+    mid[1] = dims[4] // 2
+    for k in range(states.shape[0]):
+        a = actions[k]
+        if u[k, 0] < noise:
+            a = min(int(u[k, 1] * n_actions), n_actions - 1)
+        for i in range(5):
+            out_states[k, i] = states[k, i]
+        j = axis[a]
+        v = states[k, j] + delta[a]
+        if 0 <= v < dims[j]:
+            out_states[k, j] = v
+            if not valid[out_states[k, 0], out_states[k, 1], out_states[k, 2], out_states[k, 3]]:
+                out_states[k, j] = states[k, j]
+        out_rewards[k], out_terminal[k] = _reward_terminal(
+            out_states[k], origin, step, angle_step, mid, goal, centre, scales, weights,
+            reach_tol)
+
+
+class Fetch(Simulator):
+    """A 7-link arm fetching a glass past a plant (Sec. 4.3). See the module docstring."""
+
+    name = "fetch"
+    action_names = ACTIONS
+
+    def __init__(self, noise: float = 0.05, target=(0.70, 0.15, 0.10),
+                 plant=(0.50, 0.00, 0.08, 0.35), obs_size: int = 32):
+        if not 0.0 <= noise <= 1.0:
+            raise ValueError(f"noise must be a number in [0, 1], got {noise!r}")
+        if obs_size < 16:
+            raise ValueError(f"obs_size must be an integer >= 16, got {obs_size!r}")
+        self.noise = float(noise)
+        self.target = np.array(target, np.float64)
+        self.plant = np.array(plant, np.float64)
+        self.centre = np.array([plant[0], plant[1], plant[3] / 2])
+        self.reach_tol = STEP / 2
+        self.state_shape = (5,)
+        self.state_dtype = np.dtype(np.int64)
+        self.obs_shape = (3, obs_size, obs_size)
+        self.q_table, self.ik_err = _ik_table()
+        self.joints = fetch_ik.forward_kinematics(self.q_table)  # [NX, NZ, NP, 8, 2]
+        ys = ORIGIN[1] + STEP * np.arange(DIMS[1])
+        hit = fetch_ik.collides(self.joints[:, None], ys[None, :, None, None], self.plant)
+        #: valid [NX, NY, NZ, NP]: reachable within IK_TOL and collision-free (yaw is free)
+        self.valid = (self.ik_err <= fetch_ik.IK_TOL)[:, None] & ~hit
+        goal = np.rint((self.target - ORIGIN) / STEP).astype(np.int64)
+        self.goal = np.array([*goal, DIMS[3] // 2, DIMS[4] // 2], np.int64)
+        if (np.any(goal < 0) or np.any(goal >= DIMS[:3])
+                or not np.allclose(ORIGIN + STEP * goal, self.target)
+                or not self.valid[tuple(self.goal[:4])]):
+            raise ValueError(f"target must be a valid lattice point, got {target!r}")
+        self._panels = ((0, 0), (0, obs_size), (0, 2 * obs_size))  # top, side, front
+        self._background = Image.new("L", (obs_size, 3 * obs_size), 0)
+        self._draw_scene(ImageDraw.Draw(self._background), obs_size, self._panels,
+                         (60, 100, 170))
+        self._pixels = self._pixel_tables(obs_size, rounded=True)
+
+    # --- the model ------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        starts = self._start_poses()
+        return starts[rng.integers(len(starts))].copy()
+
+    def _start_poses(self) -> np.ndarray:
+        if not hasattr(self, "_starts"):
+            idx = np.argwhere(self.valid)  # [n, 4]: every yaw is valid with these
+            full = np.concatenate([np.repeat(idx, DIMS[4], 0),
+                                   np.tile(np.arange(DIMS[4]), len(idx))[:, None]], 1)
+            self._starts = full[~np.all(full == self.goal, axis=1)].astype(np.int64)
+        return self._starts
+
+    def step(self, state, action, rng):
+        s, r, t = self.step_batch(state[None], np.array([action], np.int64), rng)
+        return s[0], float(r[0]), bool(t[0])
+
+    def step_batch(self, states, actions, rng):
+        states = np.ascontiguousarray(states, np.int64)
+        actions = np.ascontiguousarray(actions, np.int64)
+        k = states.shape[0]
+        u = rng.random((k, 2))
+        out_s = np.empty_like(states)
+        out_r = np.empty(k, np.float64)
+        out_t = np.empty(k, np.bool_)
+        _step_batch_kernel(states, actions, u, self.noise, AXIS, DELTA, DIMS, self.valid,
+                           ORIGIN, STEP, ANGLE_STEP, self.target, self.centre, SCALES, WEIGHTS,
+                           self.reach_tol, out_s, out_r, out_t)
+        return out_s, out_r, out_t
+
+    def is_terminal(self, state) -> bool:
+        dt = float(np.linalg.norm(self.position(state) - self.target))
+        half = ANGLE_STEP / 2
+        return dt <= self.reach_tol and abs(self.pitch(state)) <= half \
+            and abs(self.yaw(state)) <= half
+
+    def reward_components(self, state) -> dict[str, float]:
+        """c_k(s) of the module docstring's reward table (plain Python, for tests/readers)."""
+        p = self.position(state)
+        return {"target": 1.0 / (1.0 + float(np.linalg.norm(p - self.target)) / SCALES[0]),
+                "obstacle": min(1.0, float(np.linalg.norm(p - self.centre)) / SCALES[1]),
+                "pitch": 1.0 / (1.0 + abs(self.pitch(state)) / ANGLE_STEP),
+                "yaw": 1.0 / (1.0 + abs(self.yaw(state)) / ANGLE_STEP)}
+
+    def reward(self, state) -> float:
+        """r = sum_k w_k c_k(s), the weighted sum of `reward_components`."""
+        c = self.reward_components(state)
+        return float(sum(w * c[n] for n, w in zip(COMPONENTS, WEIGHTS, strict=True)))
+
+    # --- the arm --------------------------------------------------------------------------
+    def position(self, state) -> np.ndarray:
+        """End-effector (x, y, z) in metres."""
+        return ORIGIN + STEP * np.asarray(state[:3], np.float64)
+
+    def pitch(self, state) -> float:
+        return ANGLE_STEP * (int(state[3]) - int(DIMS[3]) // 2)
+
+    def yaw(self, state) -> float:
+        return ANGLE_STEP * (int(state[4]) - int(DIMS[4]) // 2)
+
+    def joint_angles(self, state) -> np.ndarray:
+        """q [7] of the pose: the IK table entry of (x, z, phi)."""
+        return self.q_table[state[0], state[2], state[3]].copy()
+
+    def is_valid(self, state) -> bool:
+        """In the lattice, reachable within IK_TOL and collision-free."""
+        s = np.asarray(state)
+        return bool(np.all(s >= 0) and np.all(s < DIMS) and self.valid[tuple(s[:4])])
+
+    # --- identity -------------------------------------------------------------------------
+    def key(self, state) -> int:
+        return int(self.keys(np.asarray(state)[None])[0])
+
+    def keys(self, states):
+        s = np.asarray(states, np.int64)
+        k = s[:, 0]
+        for i in range(1, 5):
+            k = k * DIMS[i] + s[:, i]
+        return k
+
+    # --- pictures -------------------------------------------------------------------------
+    @staticmethod
+    def _mapper(size: int):
+        """World -> pixel maps for a panel of `size` pixels: col(x) of the top and side
+        views, col_y(y) = row of the top view = col of the front view, row(z)."""
+        x0, y1, z1, side = VIEW
+        f = size / side
+        return (lambda x: (x - x0) * f), (lambda y: (y1 - y) * f), (lambda z: (z1 - z) * f)
+
+    def _pixel_tables(self, size: int, rounded: bool) -> tuple[np.ndarray, ...]:
+        """What `_draw_arm` needs, in panel pixels, over the whole lattice: the side-view
+        chain [NX, NZ, NP, 8, 2] (col, row), the arm plane's coordinate [NY] (top-view row
+        = front-view col), the gripper's top-view vector [NW, 2], the highest joint's row
+        [NX, NZ, NP]."""
+        col, col_y, row = self._mapper(size)
+        j = self.joints
+        psi, g = ANGLE_STEP * (np.arange(DIMS[4]) - DIMS[4] // 2), 0.22 * size / VIEW[3]
+        out = (np.stack([col(j[..., 0]), row(j[..., 1])], -1),
+               col_y(ORIGIN[1] + STEP * np.arange(DIMS[1])),
+               np.stack([g * np.cos(psi), -g * np.sin(psi)], -1), row(j[..., 1].max(-1)))
+        return tuple(np.rint(v).astype(np.int64) for v in out) if rounded else out
+
+    @staticmethod
+    def _arm_pixels(state, tables):
+        """One pose's entries of `_pixel_tables`, as Python numbers for Pillow."""
+        ix, iy, iz, ip, iw = (int(v) for v in state)
+        chain, plane, grip, top = tables
+        return (chain[ix, iz, ip].tolist(), plane[iy].item(), grip[iw].tolist(),
+                top[ix, iz, ip].item())
+
+    def _draw_scene(self, draw, size, panels, fills):
+        """Table, plant and glass; panels = (top, side, front) upper-left corners,
+        fills = (table, plant, glass)."""
+        col, col_y, row = self._mapper(size)
+        (x, y, r, h), (gx, gy, gz), gr = self.plant, self.target, 0.04
+        (tc, tr), (sc, sr), (fc, fr) = panels
+        table, plant, glass = fills
+        draw.ellipse((tc + col(x - r), tr + col_y(y + r), tc + col(x + r), tr + col_y(y - r)),
+                     fill=plant)
+        draw.ellipse((tc + col(gx - gr), tr + col_y(gy + gr), tc + col(gx + gr),
+                      tr + col_y(gy - gr)), fill=glass)
+        for c, rr, f, lo, hi, glo, ghi in ((sc, sr, col, x - r, x + r, gx - gr, gx + gr),
+                                           (fc, fr, col_y, y + r, y - r, gy + gr, gy - gr)):
+            draw.line((c, rr + row(0.0), c + size - 1, rr + row(0.0)), fill=table)
+            draw.rectangle((c + f(lo), rr + row(h), c + f(hi), rr + row(0.0)), fill=plant)
+            draw.rectangle((c + f(glo), rr + row(gz + 0.08), c + f(ghi), rr + row(0.0)),
+                           fill=glass)
+
+    def _draw_arm(self, draw, size, panels, pixels, fills, width):
+        """The arm from `_arm_pixels`; fills = (plane, chain, gripper)."""
+        chain, plane, (gx, gy), top = pixels
+        (tc, tr), (sc, sr), (fc, fr) = panels
+        plane_fill, chain_fill, grip_fill = fills
+        ex, ez = chain[-1]
+        base_col, ground = self._mapper(size)[0](0.0), self._mapper(size)[2](0.0)
+        draw.line((tc + base_col, tr + plane, tc + ex, tr + plane), fill=plane_fill, width=width)
+        draw.line((tc + ex, tr + plane, tc + ex + gx, tr + plane + gy), fill=grip_fill,
+                  width=width)
+        draw.line([(sc + c, sr + r) for c, r in chain], fill=chain_fill, width=2 * width)
+        draw.line((fc + plane, fr + top, fc + plane, fr + ground), fill=plane_fill, width=width)
+        draw.rectangle((fc + plane - width, fr + ez - width, fc + plane + width,
+                        fr + ez + width), fill=grip_fill)
+
+    def observe_u8(self, state) -> np.ndarray:
+        size = self.obs_shape[1]
+        pixels = self._arm_pixels(state, self._pixels)
+        img = self._background.copy()
+        self._draw_arm(ImageDraw.Draw(img), size, self._panels, pixels, (150, 255, 255), 1)
+        return np.asarray(img, np.uint8).reshape(3, size, size)
+
+    def render_rgb(self, state, size: int = 256) -> np.ndarray:
+        """Top, side and front views side by side, in colour, with the pose and reward."""
+        img = Image.new("RGB", (3 * size, size + 20), (245, 245, 240))
+        draw = ImageDraw.Draw(img)
+        panels = ((0, 0), (size, 0), (2 * size, 0))
+        self._draw_scene(draw, size, panels, ((120, 90, 60), (60, 150, 60), (90, 160, 230)))
+        pixels = self._arm_pixels(state, self._pixel_tables(size, rounded=False))
+        self._draw_arm(draw, size, panels, pixels, ((240, 160, 60), (240, 120, 20),
+                                                    (200, 30, 30)), max(2, size // 80))
+        for c, r in pixels[0]:
+            draw.ellipse((size + c - 3, r - 3, size + c + 3, r + 3), fill=(60, 60, 60))
+        for i in (1, 2):
+            draw.line((i * size, 0, i * size, size), fill=(120, 120, 120), width=2)
+        draw.text((4, size + 4), f"top | side | front   pose {tuple(int(v) for v in state)}  "
+                  f"pitch {math.degrees(self.pitch(state)):+.0f}  "
+                  f"yaw {math.degrees(self.yaw(state)):+.0f}  r {self.reward(state):.3f}",
+                  fill=(0, 0, 0))
+        return np.asarray(img, np.uint8)

@@ -1,0 +1,52 @@
+"""A fixed, seeded search workload shared by the search tests and the JIT-parity check.
+
+`python tests/searchcase.py OUT.npz` runs it and saves every tree array and every
+transition, so a test can run it with and without NUMBA_DISABLE_JIT=1 and compare.
+"""
+
+import sys
+
+import numpy as np
+
+from refdop.policy import EpsilonGreedy, TreePolicy
+from refdop.search import Search, SearchParams
+from sims.nav import Nav
+
+
+def fake_q(sim):
+    """A deterministic stand-in for Q_theta: a fixed function of the state key."""
+    def q(states):
+        keys = sim.keys(states)
+        a = np.arange(sim.n_actions)
+        return ((keys[:, None] * 31 + a[None, :] * 17) % 97) / 97.0 * 3.0
+    return q
+
+
+def run_case(variant, seed=0, calls=6, params=SearchParams(), noise=0.05):
+    sim = Nav(noise=noise)
+    rng = np.random.default_rng(seed)
+    search = Search(sim, variant, params, capacity=8)  # tiny: forces growth
+    policy = EpsilonGreedy(TreePolicy(search), 0.1, sim.n_actions)
+    results = []
+    for _ in range(calls):
+        s = sim.reset(rng)
+        results.append(search.run(s, 0.5, rng, q_fn=fake_q(sim), rollout_policy=policy.act))
+    return sim, search, results
+
+
+def dump(path):
+    out = {}
+    for v in ("dop", "vanilla-uct", "random-uct"):
+        _, search, results = run_case(v)
+        for k, arr in search.tree.arrays().items():
+            out[f"{v}/{k}"] = arr
+        for j, r in enumerate(results):
+            for f in ("states", "actions", "rewards", "next_states", "terminals"):
+                out[f"{v}/{j}/{f}"] = getattr(r.executed, f)
+        out[f"{v}/counts"] = np.array([search.explored.total, search.nodes_expanded,
+                                       search.sim_calls])
+    np.savez(path, **out)
+
+
+if __name__ == "__main__":
+    dump(sys.argv[1])

@@ -1,0 +1,108 @@
+"""Hand-built trees, checked on paper (in the style of OpenSpiel's mcts_test)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from refdop.search import tree as T
+
+
+def test_ucb_scores_on_paper():
+    """Eq. 3: score = value + C sqrt(log(sum eta) / eta); unvisited first."""
+    value = np.array([0.5, 0.2, 0.1, 9.0])
+    eta = np.array([1, 3, 0, 5], np.int64)
+    cand = np.array([True, True, True, False])
+    s = T.ucb_scores(value, eta, cand, 0.7)
+    log9 = math.log(9)
+    assert s[0] == pytest.approx(0.5 + 0.7 * math.sqrt(log9 / 1))
+    assert s[1] == pytest.approx(0.2 + 0.7 * math.sqrt(log9 / 3))
+    assert s[2] == np.inf and s[3] == -np.inf
+    assert T.select_action(value, eta, cand, 0.7, 0.0) == 2  # the unvisited one
+
+
+def test_select_prefers_exploration_bonus_on_paper():
+    """Eq. 3 with eta = (10, 1): 0.6 + 0.7 sqrt(log 11 / 10) = 0.936 <
+    0.4 + 0.7 sqrt(log 11 / 1) = 1.526, so the rarely tried action wins."""
+    value = np.array([0.6, 0.4])
+    eta = np.array([10, 1], np.int64)
+    assert T.select_action(value, eta, np.ones(2, bool), 0.7, 0.5) == 1
+    assert T.select_action(value, eta, np.ones(2, bool), 0.0, 0.5) == 0  # C = 0: greedy
+
+
+def test_log_of_one_visit_is_zero():
+    """sum eta = 1: log(1) = 0, the bonus vanishes and the score is the value itself."""
+    s = T.ucb_scores(np.array([0.3, 0.1]), np.array([1, 0], np.int64),
+                     np.array([True, False]), 0.7)
+    assert s[0] == 0.3
+
+
+def test_ties_break_by_value_then_seeded_uniform():
+    cand = np.ones(4, bool)
+    eta = np.zeros(4, np.int64)  # all unvisited: every score is +inf
+    value = np.array([0.1, 0.5, 0.5, 0.2])
+    # by value first: actions 1 and 2 are left; u picks the floor(u * 2)-th of them
+    assert T.select_action(value, eta, cand, 0.7, 0.0) == 1
+    assert T.select_action(value, eta, cand, 0.7, 0.49) == 1
+    assert T.select_action(value, eta, cand, 0.7, 0.5) == 2
+    assert T.select_action(value, eta, cand, 0.7, 0.999) == 2
+    # equal scores among visited actions, too
+    eta = np.array([2, 2, 2, 2], np.int64)
+    value = np.array([0.5, 0.5, 0.1, 0.5])
+    picks = {T.select_action(value, eta, cand, 0.7, u) for u in np.linspace(0, 0.99, 30)}
+    assert picks == {0, 1, 3}
+
+
+def test_only_candidates_are_selected():
+    cand = np.array([False, False, True])
+    assert T.select_action(np.array([5.0, 4.0, -1.0]), np.array([0, 0, 7], np.int64),
+                           cand, 0.7, 0.3) == 2
+
+
+def test_backup_on_paper():
+    """Two executed edges with rewards 0.5 and 0.25, leaf returns (1, 2), gamma 0.8:
+    G_1 = 0.25 + 0.8 G = (1.05, 1.85); G_0 = 0.5 + 0.8 G_1 = (1.34, 1.98)."""
+    tr = T.Tree(3, 4)
+    nodes = tr.nodes_for(np.array([10, 11, 12]), 0, np.zeros(3, bool))
+    path = nodes.astype(np.int32)
+    actions = np.array([2, 0], np.int64)
+    rewards = np.array([0.5, 0.25])
+    T.backup(path, actions, rewards, 2, np.array([1.0, 2.0]), 0.8, tr.node_visits,
+             tr.node_value_sum, tr.node_terminations, tr.eta, tr.edge_value_sum)
+    assert tr.eta[path[0], 2] == 2 and tr.eta[path[1], 0] == 2
+    assert tr.edge_value_sum[path[1], 0] == pytest.approx(1.05 + 1.85)
+    assert tr.edge_value_sum[path[0], 2] == pytest.approx(1.34 + 1.98)
+    assert list(tr.node_visits[:3]) == [2, 2, 2]
+    assert list(tr.node_terminations[:3]) == [0, 0, 2]
+    assert tr.node_value_sum[path[2]] == pytest.approx(3.0)
+    n = tr.n_nodes
+    assert np.array_equal(tr.node_visits[:n], tr.eta[:n].sum(1) + tr.node_terminations[:n])
+    assert np.allclose(T.mean_values(tr.eta[path[0]], tr.edge_value_sum[path[0]]),
+                       [0, 0, (1.34 + 1.98) / 2])
+
+
+def test_transposition_table_grows_without_losing_data():
+    tr = T.Tree(2, capacity=2)
+    keys = np.arange(0, 5000, 7, dtype=np.int64) * 1_000_003  # spread over the key space
+    nodes = tr.nodes_for(keys[:3], 0, np.zeros(3, bool))
+    tr.eta[nodes[1], 1] = 42
+    tr.edge_value_sum[nodes[2], 0] = 1.5
+    all_nodes = tr.nodes_for(keys, 1, np.zeros(len(keys), bool))
+    assert tr.capacity >= len(keys) and tr.n_nodes == len(keys)
+    assert np.array_equal(all_nodes[:3], nodes)       # old keys keep their nodes
+    assert np.array_equal(all_nodes, np.arange(len(keys)))  # node i = i-th distinct key
+    assert tr.eta[nodes[1], 1] == 42 and tr.edge_value_sum[nodes[2], 0] == 1.5
+    assert [tr.find(int(k)) for k in keys[::50]] == list(range(0, len(keys), 50))
+    assert tr.find(-5 + 2**40) == T.NOT_FOUND
+    assert np.all(tr.child[: tr.n_nodes] == T.UNEXPANDED)
+
+
+def test_greedy_actions():
+    tr = T.Tree(3, 4)
+    n = tr.nodes_for(np.array([5, 6]), 0, np.zeros(2, bool))
+    tr.eta[n[0]] = [2, 1, 0]
+    tr.edge_value_sum[n[0]] = [1.0, 0.9, 0.0]  # means 0.5, 0.9 -> action 1
+    out = np.empty(3, np.int64)
+    T.greedy_actions(np.array([5, 6, 99], np.int64), tr.tt_keys, tr.tt_nodes, tr.eta,
+                     tr.edge_value_sum, out)
+    assert list(out) == [1, -1, -1]
