@@ -76,19 +76,24 @@ LEVELS = (255, 170, 95)  # grey level per robot in observations; distinct and fa
 COLOURS = ((220, 50, 47), (38, 160, 60), (38, 110, 220))  # red, green, blue for people
 
 
+# The kernels hard-code the 4x4 grid (// 4, % 4, // 5, % 5 by literals) rather than
+# reading SIDE: constant divisors compile to shifts and multiplies, and cached kernels
+# must not read module globals.
+
+
 @njit(cache=True)
-def _moved(cell, m, side):
+def _moved(cell, m):
     """The square that move m proposes from `cell` (a move off the grid stays)."""
-    r, c = cell // side, cell % side
+    r, c = cell // 4, cell % 4
     if m == 1 and r > 0:
         r -= 1
-    elif m == 2 and r < side - 1:
+    elif m == 2 and r < 3:
         r += 1
-    elif m == 3 and c < side - 1:
+    elif m == 3 and c < 3:
         c += 1
     elif m == 4 and c > 0:
         c -= 1
-    return r * side + c
+    return r * 4 + c
 
 
 @njit(cache=True)
@@ -112,18 +117,39 @@ def _resolve(p, d):
 
 
 @njit(cache=True)
-def _distance_sum(s, side):
+def _distance_sum(s):
     """D(s): sum over robots of the Manhattan distance to the robot's target."""
     n = s.shape[0] // 2
     total = 0
     for j in range(n):
         p, g = s[j], s[n + j]
-        total += abs(p // side - g // side) + abs(p % side - g % side)
+        total += abs(p // 4 - g // 4) + abs(p % 4 - g % 4)
     return total
 
 
 @njit(cache=True)
-def _step_batch_kernel(states, actions, u, noise, n_actions, side,
+def _step_into(state, a, u0, u1, noise, n_actions, p, d, out):
+    """One transition of `state` int64 [6] under joint action a into `out` int64 [6].
+
+    u0, u1 are uniforms (noise draw, random action); p, d int64 [3] are scratch.
+    Returns D(s'), the distance sum of the new state.
+    """
+    n = state.shape[0] // 2
+    if u0 < noise:
+        a = min(int(u1 * n_actions), n_actions - 1)
+    for j in range(n):  # robot j's move is the j-th base-5 digit of a
+        p[j] = state[j]
+        d[j] = _moved(p[j], a % 5)
+        a //= 5
+    _resolve(p, d)
+    for j in range(n):
+        out[j] = d[j]
+        out[n + j] = state[n + j]
+    return _distance_sum(out)
+
+
+@njit(cache=True)
+def _step_batch_kernel(states, actions, u, noise, n_actions,
                        out_states, out_rewards, out_terminal):
     """Step K states at once. states/out_states int64 [K, 6], actions int64 [K],
     u float64 [K, 2] uniforms (noise draw, random action), out_rewards float64 [K],
@@ -132,17 +158,8 @@ def _step_batch_kernel(states, actions, u, noise, n_actions, side,
     p = np.empty(n, np.int64)
     d = np.empty(n, np.int64)
     for k in range(states.shape[0]):
-        a = actions[k]
-        if u[k, 0] < noise:
-            a = min(int(u[k, 1] * n_actions), n_actions - 1)
-        for j in range(n):
-            p[j] = states[k, j]
-            d[j] = _moved(p[j], (a // 5 ** j) % 5, side)
-        _resolve(p, d)
-        for j in range(n):
-            out_states[k, j] = d[j]
-            out_states[k, n + j] = states[k, n + j]
-        dist = _distance_sum(out_states[k], side)
+        dist = _step_into(states[k], actions[k], u[k, 0], u[k, 1], noise, n_actions, p, d,
+                          out_states[k])
         out_rewards[k] = 1.0 / (1.0 + dist)
         out_terminal[k] = dist == 0
 
@@ -194,8 +211,7 @@ class Nav(Simulator):
         out_s = np.empty_like(states)
         out_r = np.empty(k, np.float64)
         out_t = np.empty(k, np.bool_)
-        _step_batch_kernel(states, actions, u, self.noise, self.n_actions, SIDE,
-                           out_s, out_r, out_t)
+        _step_batch_kernel(states, actions, u, self.noise, self.n_actions, out_s, out_r, out_t)
         return out_s, out_r, out_t
 
     def is_terminal(self, state) -> bool:

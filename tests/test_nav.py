@@ -113,7 +113,7 @@ def test_jitted_and_python_step_agree_exactly():
     outs = []
     for fn in (_step_batch_kernel, _step_batch_kernel.py_func):
         o = (np.empty_like(states), np.empty(k), np.empty(k, bool))
-        fn(states, actions, u, 0.3, 125, 4, *o)
+        fn(states, actions, u, 0.3, 125, *o)
         outs.append(o)
     for x, y in zip(*outs, strict=True):
         assert np.array_equal(x, y)

@@ -72,7 +72,8 @@ class ImageKeyer:
                 return int(close[0])
         if self._n == len(self._reps):  # grow by doubling, keeping every representative
             grown = np.empty((max(64, 2 * self._n), flat.size), np.int16)
-            grown[: self._n] = self._reps[: self._n]
+            if self._n:
+                grown[: self._n] = self._reps[: self._n]
             self._reps = grown
         self._reps[self._n] = flat
         self._n += 1

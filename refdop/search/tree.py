@@ -96,18 +96,22 @@ def lookup_or_add(keys, depth, terminals, n_nodes, node_key, node_depth, node_te
     return n_nodes
 
 
-@njit(cache=True)
-def ucb_scores(value, eta_row, candidate, C):
-    """Eq. 3, Sec. 3.2, the optimistic score of every candidate action.
+@njit(cache=True, error_model="numpy")
+def ucb_scores(values, eta_row, candidate, C, is_sum=False):
+    """Eq. 3, Sec. 3.2, the optimistic score of every action.
 
         e(a)     = C * sqrt(log(sum_a' eta(s, a')) / eta(s, a))
         score(a) = value(a) + e(a)
 
-    value [A] is Q_theta(s, .) for DOP and the mean backed-up return for the
-    UCT baselines; eta_row int64 [A]; candidate bool [A]. The sum runs over all
-    actions. Unvisited candidates (eta = 0) score +inf, so they go first.
-    log(1) = 0: with one visit in total the bonus is 0, and any other candidate
-    is unvisited anyway. Non-candidates score -inf. Returns float64 [A].
+    value(a) is values[a] = Q_theta(s, a) for DOP, or, with is_sum, the mean
+    backed-up return values[a] / eta(s, a) of the UCT baselines (values = the edge
+    value sums). eta_row int64 [A]; candidate bool [A]. The sum runs over all
+    actions. Unvisited candidates (eta = 0) score +inf, so they go first;
+    non-candidates score -inf. log(1) = 0: with one visit in total the bonus is 0,
+    and every other candidate is unvisited anyway. Returns float64 [A].
+
+    The loop has no branches and never divides by 0 (denominators are max(eta, 1)),
+    so LLVM vectorises it and plain Python computes the same bits.
     """
     total = 0
     for a in range(eta_row.shape[0]):
@@ -115,42 +119,61 @@ def ucb_scores(value, eta_row, candidate, C):
     log_total = np.log(total) if total > 0 else 0.0
     out = np.empty(eta_row.shape[0], np.float64)
     for a in range(eta_row.shape[0]):
-        if not candidate[a]:
-            out[a] = -np.inf
-        elif eta_row[a] == 0:
-            out[a] = np.inf
-        else:
-            out[a] = value[a] + C * np.sqrt(log_total / eta_row[a])
+        n = max(float(eta_row[a]), 1.0)
+        v = values[a] / n if is_sum else values[a]
+        v = 0.0 if is_sum and eta_row[a] == 0 else v
+        sc = v + C * np.sqrt(log_total / n)
+        sc = np.inf if eta_row[a] == 0 else sc
+        out[a] = sc if candidate[a] else -np.inf
     return out
 
 
 @njit(cache=True)
-def select_action(value, eta_row, candidate, C, u):
-    """a* = argmax_{a in A~} score(a) (Eq. 3). Ties break by value (Q), then at random.
-
-    `u` is a uniform in [0, 1) drawn by the caller from its seeded Generator: the
-    tie is resolved by the floor(u * n_ties)-th tied action in index order.
-    """
-    scores = ucb_scores(value, eta_row, candidate, C)
-    best = -np.inf
+def _argmax_ties(scores, values, eta_row, is_sum, u):
+    """argmax of scores; ties break by value, then by the floor(u * n_ties)-th tie."""
+    best, best_v, n_ties, first = -np.inf, -np.inf, 0, -1
     for a in range(scores.shape[0]):
-        if scores[a] > best:
-            best = scores[a]
-    best_v = -np.inf
-    for a in range(scores.shape[0]):
-        if scores[a] == best and value[a] > best_v:
-            best_v = value[a]
-    n_ties = 0
-    for a in range(scores.shape[0]):
-        if scores[a] == best and value[a] == best_v:
+        sc = scores[a]
+        if sc == -np.inf:
+            continue
+        v = values[a] / eta_row[a] if is_sum and eta_row[a] > 0 else (
+            0.0 if is_sum else values[a])
+        if sc > best or (sc == best and v > best_v):
+            best, best_v, n_ties, first = sc, v, 1, a
+        elif sc == best and v == best_v:
             n_ties += 1
+    if n_ties <= 1:
+        return first
     pick = min(int(u * n_ties), n_ties - 1)
-    for a in range(scores.shape[0]):
-        if scores[a] == best and value[a] == best_v:
+    for a in range(first, scores.shape[0]):
+        v = values[a] / eta_row[a] if is_sum and eta_row[a] > 0 else (
+            0.0 if is_sum else values[a])
+        if scores[a] == best and v == best_v:
             if pick == 0:
                 return a
             pick -= 1
     return -1  # unreachable: the candidate set is never empty
+
+
+@njit(cache=True)
+def select_action(value, eta_row, candidate, C, u):
+    """a* = argmax_{a in A~} value(a) + C sqrt(log(sum_a eta) / eta(a)) (Eq. 3, Sec. 3.2).
+
+    value float64 [A] is Q_theta(s, .) (DOP); eta_row int64 [A]; candidate bool [A],
+    never all False. Ties break by value (Q), then by `u`, a uniform in [0, 1) drawn by
+    the caller from its seeded Generator: the floor(u * n_ties)-th tied action in index
+    order. Unvisited candidates score +inf (taken first). Returns the action index.
+    """
+    return _argmax_ties(ucb_scores(value, eta_row, candidate, C, False), value, eta_row,
+                        False, u)
+
+
+@njit(cache=True)
+def select_action_mean(value_sum_row, eta_row, candidate, C, u):
+    """select_action with the mean backed-up return value_sum / eta as the value term
+    (vanilla-UCT and random-UCT; 0 for unvisited actions)."""
+    return _argmax_ties(ucb_scores(value_sum_row, eta_row, candidate, C, True), value_sum_row,
+                        eta_row, True, u)
 
 
 @njit(cache=True)

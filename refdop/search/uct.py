@@ -150,7 +150,7 @@ class Search:
             else:
                 mask = np.zeros(A, bool)
                 mask[rng.integers(A)] = True
-            value = T.mean_values(tr.eta[n], tr.edge_value_sum[n])
+            value = None  # the mean backed-up return, computed inside select_action_mean
         tr.candidate[n] = mask
         self._cand_sum += int(mask.sum())
         self._cand_nodes += 1
@@ -215,7 +215,11 @@ class Search:
                 mask, value = self._candidates(n, s, lam, rng, q_fn)            # (a)
                 self._expand(n, s, mask, h - 1, rng)
                 tr = self.tree
-                a = int(T.select_action(value, tr.eta[n], mask, p.C, rng.random()))  # (b)
+                if value is None:                                               # (b)
+                    a = int(T.select_action_mean(tr.edge_value_sum[n], tr.eta[n], mask, p.C,
+                                                 rng.random()))
+                else:
+                    a = int(T.select_action(value, tr.eta[n], mask, p.C, rng.random()))
                 s2, r, term = sim.step(s, a, rng)
                 self.sim_calls += 1
                 n2 = self._node(s2[None], h, np.array([term]))[0]
