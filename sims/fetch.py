@@ -36,11 +36,13 @@ action is replaced by a uniformly random action (which may be the same one).
 
 ## Observation Space
 uint8 `[3, S, S]` (S = 32 by default), drawn with Pillow: the overlooking camera as
-three orthographic views, one per channel, on black. Channel 0, top (x right, +y
-up): plant disc, glass disc, the arm's plane as a line from the base to the
-end-effector, the gripper as a segment along its yaw. Channel 1, side (x right, z
-up): table, plant, glass, the 7-link chain. Channel 2, front (-y right, z up):
-table, plant, glass, the arm's plane and the end-effector. `observe` is observe_u8 / 255.
+three orthographic views (`sims.fetch_view`), one per channel, on black. Channel 0,
+top (x right, +y up): plant disc, glass disc, the arm's plane as a line from the base
+to the end-effector, the gripper as a bar through the end-effector along its yaw.
+Channel 1, side (x right, z up): table, plant, glass, the 7-link chain, the gripper
+bar along its pitch. Channel 2, front (-y right, z up): table, plant, glass, the
+arm's plane up to its highest joint, and the end-effector. Every valid pose has its
+own picture (checked over the whole lattice). `observe` is observe_u8 / 255.
 
 ## State
 int64 `[5]`: `(ix, iy, iz, ip, iw)`, the lattice indices of the end-effector pose;
@@ -84,6 +86,7 @@ from PIL import Image, ImageDraw
 
 from sims import fetch_ik
 from sims.base import Simulator
+from sims.fetch_view import GRIPPER, VIEW, draw_arm, draw_scene, mapper
 
 ACTIONS = ("arm-up", "arm-down", "arm-forward", "arm-backward", "arm-right", "arm-left",
            "pitch-turn-left", "pitch-turn-right", "yaw-turn-left", "yaw-turn-right")
@@ -97,8 +100,6 @@ ANGLE_STEP = math.radians(15.0)
 COMPONENTS = ("target", "obstacle", "pitch", "yaw")
 WEIGHTS = np.array([0.55, 0.15, 0.15, 0.15])
 SCALES = np.array([0.1, 0.4])  # distance scale of "target", saturation of "obstacle"
-#: the camera's field, metres: x in [-0.1, 1.0], y in [-0.55, 0.55], z in [-0.05, 1.05]
-VIEW = (-0.1, 0.55, 1.05, 1.1)  # x_min, y_max, z_max, side length
 
 
 @lru_cache(maxsize=4)
@@ -123,12 +124,12 @@ def _reward_terminal(s, origin, step, angle_step, mid, goal, centre, scales, wei
         dt2 += (p - goal[i]) ** 2
         do2 += (p - centre[i]) ** 2
     dt = math.sqrt(dt2)
-    kp = abs(s[3] - mid[0])
-    kw = abs(s[4] - mid[1])
+    phi = abs(s[3] - mid[0]) * angle_step  # |pitch|
+    psi = abs(s[4] - mid[1]) * angle_step  # |yaw|
     r = (weights[0] / (1.0 + dt / scales[0]) + weights[1] * min(1.0, math.sqrt(do2) / scales[1])
-         + weights[2] / (1.0 + kp) + weights[3] / (1.0 + kw))
-    return r, dt <= reach_tol and kp * angle_step <= 0.5 * angle_step \
-        and kw * angle_step <= 0.5 * angle_step
+         + weights[2] / (1.0 + phi / angle_step) + weights[3] / (1.0 + psi / angle_step))
+    upright = phi <= 0.5 * angle_step and psi <= 0.5 * angle_step
+    return r, dt <= reach_tol and upright
 
 
 @njit(cache=True)
@@ -137,11 +138,10 @@ def _step_batch_kernel(states, actions, u, noise, axis, delta, dims, valid, orig
                        out_states, out_rewards, out_terminal):
     """Step K poses. states/out_states int64 [K, 5], actions int64 [K], u float64 [K, 2]
     (noise draw, random action), valid bool [NX, NY, NZ, NP]; out_rewards float64 [K],
-    out_terminal bool [K]."""
+    out_terminal bool [K]. (One loop body, no helper for the move: a call per row costs
+    about 3x the throughput here.)"""
     n_actions = axis.shape[0]
-    mid = np.empty(2, np.int64)
-    mid[0] = dims[3] // 2
-    mid[1] = dims[4] // 2
+    mid = np.array([dims[3] // 2, dims[4] // 2])
     for k in range(states.shape[0]):
         a = actions[k]
         if u[k, 0] < noise:
@@ -157,6 +157,22 @@ def _step_batch_kernel(states, actions, u, noise, axis, delta, dims, valid, orig
         out_rewards[k], out_terminal[k] = _reward_terminal(
             out_states[k], origin, step, angle_step, mid, goal, centre, scales, weights,
             reach_tol)
+
+
+@njit(cache=True)
+def _step_one(state, a, u0, u1, noise, axis, delta, dims, valid, origin, step, angle_step,
+              goal, centre, scales, weights, reach_tol):
+    """One transition, (s' int64 [5], r, terminal): `_step_batch_kernel` on one row, with
+    the arrays made here rather than in Python (a single step costs half as much)."""
+    states = np.empty((1, 5), np.int64)
+    states[0, :] = state
+    out = np.empty((1, 5), np.int64)
+    r = np.empty(1)
+    t = np.empty(1, np.bool_)
+    _step_batch_kernel(states, np.array([a]), np.array([[u0, u1]]), noise, axis, delta, dims,
+                       valid, origin, step, angle_step, goal, centre, scales, weights,
+                       reach_tol, out, r, t)
+    return out[0], r[0], t[0]
 
 
 class Fetch(Simulator):
@@ -191,10 +207,11 @@ class Fetch(Simulator):
                 or not np.allclose(ORIGIN + STEP * goal, self.target)
                 or not self.valid[tuple(self.goal[:4])]):
             raise ValueError(f"target must be a valid lattice point, got {target!r}")
+        self.target = ORIGIN + STEP * goal  # bit-equal to `position` on the goal node
         self._panels = ((0, 0), (0, obs_size), (0, 2 * obs_size))  # top, side, front
         self._background = Image.new("L", (obs_size, 3 * obs_size), 0)
-        self._draw_scene(ImageDraw.Draw(self._background), obs_size, self._panels,
-                         (60, 100, 170))
+        draw_scene(ImageDraw.Draw(self._background), obs_size, self._panels, (60, 100, 170),
+                   self.plant, self.target)
         self._pixels = self._pixel_tables(obs_size, rounded=True)
 
     # --- the model ------------------------------------------------------------------------
@@ -211,8 +228,11 @@ class Fetch(Simulator):
         return self._starts
 
     def step(self, state, action, rng):
-        s, r, t = self.step_batch(state[None], np.array([action], np.int64), rng)
-        return s[0], float(r[0]), bool(t[0])
+        u = rng.random(2)  # the same draws as one row of step_batch's u
+        s, r, t = _step_one(np.asarray(state, np.int64), int(action), u[0], u[1], self.noise,
+                            AXIS, DELTA, DIMS, self.valid, ORIGIN, STEP, ANGLE_STEP, self.target,
+                            self.centre, SCALES, WEIGHTS, self.reach_tol)
+        return s, float(r), bool(t)
 
     def step_batch(self, states, actions, rng):
         states = np.ascontiguousarray(states, np.int64)
@@ -266,6 +286,46 @@ class Fetch(Simulator):
         s = np.asarray(state)
         return bool(np.all(s >= 0) and np.all(s < DIMS) and self.valid[tuple(s[:4])])
 
+    # --- a scripted policy ------------------------------------------------------------------
+    def goal_distance(self) -> np.ndarray:
+        """Fewest noise-free steps from every pose to the goal, int64 [NX, NY, NZ, NP, NW]
+        (-1 where the goal cannot be reached or the pose is invalid): breadth-first
+        search back from the goal. The moves are symmetric (a rejected move stays), so
+        distances to the goal equal distances from it."""
+        if not hasattr(self, "_goal_distance"):
+            ok = np.broadcast_to(self.valid[..., None], tuple(DIMS))
+            dist = np.full(tuple(DIMS), -1, np.int64)
+            front = np.zeros(tuple(DIMS), bool)
+            front[tuple(self.goal)] = True
+            dist[front] = 0
+            d = 0
+            while front.any():
+                nxt = np.zeros_like(front)
+                for ax in range(5):
+                    lo = [slice(None)] * 5
+                    hi = [slice(None)] * 5
+                    lo[ax], hi[ax] = slice(None, -1), slice(1, None)
+                    nxt[tuple(lo)] |= front[tuple(hi)]
+                    nxt[tuple(hi)] |= front[tuple(lo)]
+                front = nxt & ok & (dist < 0)
+                d += 1
+                dist[front] = d
+            self._goal_distance = dist
+        return self._goal_distance
+
+    def expert_action(self, state) -> int:
+        """A scripted policy: the first action (in `ACTIONS` order) whose noise-free move
+        lowers `goal_distance`, i.e. one step along a shortest path to the glass."""
+        dist = self.goal_distance()
+        here = dist[tuple(state)]
+        for a in range(len(ACTIONS)):
+            nxt = np.array(state, np.int64)
+            nxt[AXIS[a]] += DELTA[a]
+            if (0 <= nxt[AXIS[a]] < DIMS[AXIS[a]] and self.valid[tuple(nxt[:4])]
+                    and 0 <= dist[tuple(nxt)] < here):
+                return a
+        return 0
+
     # --- identity -------------------------------------------------------------------------
     def key(self, state) -> int:
         return int(self.keys(np.asarray(state)[None])[0])
@@ -278,73 +338,33 @@ class Fetch(Simulator):
         return k
 
     # --- pictures -------------------------------------------------------------------------
-    @staticmethod
-    def _mapper(size: int):
-        """World -> pixel maps for a panel of `size` pixels: col(x) of the top and side
-        views, col_y(y) = row of the top view = col of the front view, row(z)."""
-        x0, y1, z1, side = VIEW
-        f = size / side
-        return (lambda x: (x - x0) * f), (lambda y: (y1 - y) * f), (lambda z: (z1 - z) * f)
-
     def _pixel_tables(self, size: int, rounded: bool) -> tuple[np.ndarray, ...]:
-        """What `_draw_arm` needs, in panel pixels, over the whole lattice: the side-view
+        """What `draw_arm` needs, in panel pixels, over the whole lattice: the side-view
         chain [NX, NZ, NP, 8, 2] (col, row), the arm plane's coordinate [NY] (top-view row
-        = front-view col), the gripper's top-view vector [NW, 2], the highest joint's row
-        [NX, NZ, NP]."""
-        col, col_y, row = self._mapper(size)
+        = front-view col), the gripper's half-bar vector along the yaw [NW, 2] (top view)
+        and along the pitch [NP, 2] (side view), the highest joint's row [NX, NZ, NP]."""
+        col, col_y, row = mapper(size)
         j = self.joints
-        psi, g = ANGLE_STEP * (np.arange(DIMS[4]) - DIMS[4] // 2), 0.22 * size / VIEW[3]
+        angles, g = ANGLE_STEP * (np.arange(DIMS[4]) - DIMS[4] // 2), GRIPPER * size / VIEW[3]
+        bar = np.stack([g * np.cos(angles), -g * np.sin(angles)], -1)
         out = (np.stack([col(j[..., 0]), row(j[..., 1])], -1),
-               col_y(ORIGIN[1] + STEP * np.arange(DIMS[1])),
-               np.stack([g * np.cos(psi), -g * np.sin(psi)], -1), row(j[..., 1].max(-1)))
+               col_y(ORIGIN[1] + STEP * np.arange(DIMS[1])), bar, bar[:DIMS[3]],
+               row(j[..., 1].max(-1)))
         return tuple(np.rint(v).astype(np.int64) for v in out) if rounded else out
 
     @staticmethod
     def _arm_pixels(state, tables):
         """One pose's entries of `_pixel_tables`, as Python numbers for Pillow."""
         ix, iy, iz, ip, iw = (int(v) for v in state)
-        chain, plane, grip, top = tables
-        return (chain[ix, iz, ip].tolist(), plane[iy].item(), grip[iw].tolist(),
-                top[ix, iz, ip].item())
-
-    def _draw_scene(self, draw, size, panels, fills):
-        """Table, plant and glass; panels = (top, side, front) upper-left corners,
-        fills = (table, plant, glass)."""
-        col, col_y, row = self._mapper(size)
-        (x, y, r, h), (gx, gy, gz), gr = self.plant, self.target, 0.04
-        (tc, tr), (sc, sr), (fc, fr) = panels
-        table, plant, glass = fills
-        draw.ellipse((tc + col(x - r), tr + col_y(y + r), tc + col(x + r), tr + col_y(y - r)),
-                     fill=plant)
-        draw.ellipse((tc + col(gx - gr), tr + col_y(gy + gr), tc + col(gx + gr),
-                      tr + col_y(gy - gr)), fill=glass)
-        for c, rr, f, lo, hi, glo, ghi in ((sc, sr, col, x - r, x + r, gx - gr, gx + gr),
-                                           (fc, fr, col_y, y + r, y - r, gy + gr, gy - gr)):
-            draw.line((c, rr + row(0.0), c + size - 1, rr + row(0.0)), fill=table)
-            draw.rectangle((c + f(lo), rr + row(h), c + f(hi), rr + row(0.0)), fill=plant)
-            draw.rectangle((c + f(glo), rr + row(gz + 0.08), c + f(ghi), rr + row(0.0)),
-                           fill=glass)
-
-    def _draw_arm(self, draw, size, panels, pixels, fills, width):
-        """The arm from `_arm_pixels`; fills = (plane, chain, gripper)."""
-        chain, plane, (gx, gy), top = pixels
-        (tc, tr), (sc, sr), (fc, fr) = panels
-        plane_fill, chain_fill, grip_fill = fills
-        ex, ez = chain[-1]
-        base_col, ground = self._mapper(size)[0](0.0), self._mapper(size)[2](0.0)
-        draw.line((tc + base_col, tr + plane, tc + ex, tr + plane), fill=plane_fill, width=width)
-        draw.line((tc + ex, tr + plane, tc + ex + gx, tr + plane + gy), fill=grip_fill,
-                  width=width)
-        draw.line([(sc + c, sr + r) for c, r in chain], fill=chain_fill, width=2 * width)
-        draw.line((fc + plane, fr + top, fc + plane, fr + ground), fill=plane_fill, width=width)
-        draw.rectangle((fc + plane - width, fr + ez - width, fc + plane + width,
-                        fr + ez + width), fill=grip_fill)
+        chain, plane, yaw_bar, pitch_bar, top = tables
+        return (chain[ix, iz, ip].tolist(), plane[iy].item(), yaw_bar[iw].tolist(),
+                pitch_bar[ip].tolist(), top[ix, iz, ip].item())
 
     def observe_u8(self, state) -> np.ndarray:
         size = self.obs_shape[1]
         pixels = self._arm_pixels(state, self._pixels)
         img = self._background.copy()
-        self._draw_arm(ImageDraw.Draw(img), size, self._panels, pixels, (150, 255, 255), 1)
+        draw_arm(ImageDraw.Draw(img), size, self._panels, pixels, (150, 255, 200), 1)
         return np.asarray(img, np.uint8).reshape(3, size, size)
 
     def render_rgb(self, state, size: int = 256) -> np.ndarray:
@@ -352,9 +372,10 @@ class Fetch(Simulator):
         img = Image.new("RGB", (3 * size, size + 20), (245, 245, 240))
         draw = ImageDraw.Draw(img)
         panels = ((0, 0), (size, 0), (2 * size, 0))
-        self._draw_scene(draw, size, panels, ((120, 90, 60), (60, 150, 60), (90, 160, 230)))
+        draw_scene(draw, size, panels, ((120, 90, 60), (60, 150, 60), (90, 160, 230)),
+                   self.plant, self.target)
         pixels = self._arm_pixels(state, self._pixel_tables(size, rounded=False))
-        self._draw_arm(draw, size, panels, pixels, ((240, 160, 60), (240, 120, 20),
+        draw_arm(draw, size, panels, pixels, ((240, 160, 60), (240, 120, 20),
                                                     (200, 30, 30)), max(2, size // 80))
         for c, r in pixels[0]:
             draw.ellipse((size + c - 3, r - 3, size + c + 3, r + 3), fill=(60, 60, 60))
