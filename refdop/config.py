@@ -35,8 +35,8 @@ class Config:
     eps_A: float = _f(0.3, "exploration term eps_A of Eq. 2: offset or probability (Sec. 4.1)",
                       lo=0.0, hi=1.0)
     C: float = _f(0.7, "UCB exploration constant C of Eq. 3 (Sec. 4.1)", lo=0.0)
-    lr: float = _f(0.15, "Adam learning rate alpha (Sec. 3.1, 4.1; handover 0.2, Sec. 4.4)",
-                   lo=0.0, lo_open=True)
+    lr: float = _f(1e-3, "Adam learning rate alpha; the paper's 0.15 (handover 0.2) diverges "
+                   "here, see PAPER_NOTES.md", lo=0.0, lo_open=True)
     gamma: float = _f(0.8, "discount factor gamma (Sec. 4.1)", lo=0.0, hi=1.0, hi_open=True)
     noise: float = _f(0.05, "probability that an action's outcome is randomised (Sec. 4.1)",
                       lo=0.0, hi=1.0)
@@ -53,8 +53,8 @@ class Config:
                             lo=0.0)
     lambda_max: float = _f(0.95, "cap of the lambda schedule (kept below 1)",
                            lo=0.0, hi=1.0, hi_open=True)
-    eps_mode: str = _f("offset", "reading of eps_A: 'offset' (Eq. 2) or 'probability' (Alg. 1)",
-                       choices=("offset", "probability"))
+    eps_mode: str = _f("probability", "reading of eps_A: 'probability' (Alg. 1) or 'offset' "
+                       "(Eq. 2 as printed)", choices=("offset", "probability"))
     descents: int = _f(1, "descents of depth H from s_t per search call", lo=1)
     update: str = _f("iteration", "when Q_theta.UPDATE runs: once per 'iteration' or every 'step'",
                      choices=("iteration", "step"))
@@ -80,7 +80,7 @@ class Config:
                   choices=("exact", "image"))
     xi: float = _f(0.05, "image comparison threshold xi: max pixel difference, in [0, 1] units",
                    lo=0.0, lo_open=True, hi=1.0)
-    eval_episodes: int = _f(10, "evaluation start states, fixed and seeded, shared by all algos",
+    eval_episodes: int = _f(20, "evaluation start states, fixed and seeded, shared by all algos",
                             lo=1)
     eval_horizon: int = _f(20, "steps of each greedy evaluation episode", lo=1)
 
@@ -138,7 +138,8 @@ def _check(f: dataclasses.Field, v: Any) -> None:
 PRESETS: dict[str, dict[str, Any]] = {
     "nav": dict(iterations=10),
     "fetch": dict(iterations=7),
-    "handover": dict(iterations=3, lr=0.2),
+    # Sec. 4.4 raises alpha from 0.15 to 0.2 for handover; we keep that ratio on our lr.
+    "handover": dict(iterations=3, lr=1e-3 * 0.2 / 0.15),
 }
 
 

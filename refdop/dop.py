@@ -130,7 +130,6 @@ def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
         t0 = time.perf_counter()
         lam = cfg.lambda_schedule(config, i)
         rollout = EpsilonGreedy(learner.previous, config.rollout_eps, sim.n_actions)
-        search.explored.start_iteration()
         search.start_iteration()
         s = sim.reset(streams.sim)                                   # s_0 ~ Delta
         n_new = 0
@@ -164,7 +163,9 @@ def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
         metrics = dict(
             reward=ev["reward"], reward_std=ev["reward_std"], success=ev["success"],
             states_explored=search.explored.total, states_new=search.explored.new_this_iteration,
-            tree_states=search.tree.n_nodes, nodes_expanded=search.nodes_expanded,
+            states_generated=search.generated.total,
+            states_generated_new=search.generated.new_this_iteration,
+            nodes_expanded=search.nodes_expanded,
             sim_calls=search.sim_calls, candidates_mean=search.candidates_mean(),
             transitions=n_new, dataset=learner.dataset_size(), loss=learner.loss, lam=lam,
             episode_rewards=ev["episode_rewards"])

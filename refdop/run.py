@@ -18,13 +18,20 @@ Bad input gets one line on stderr and exit code 2.
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
-import time
 
-from refdop import config as cfg
-from refdop.errors import RefdopError
+# One BLAS thread, set before NumPy loads: the network's matmuls are tiny, and a second
+# OpenBLAS thread slows them down, by 25x when another process shares the cores
+# (measured; PAPER_NOTES.md, "Speed"). An explicit setting in the environment wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+from refdop import config as cfg  # noqa: E402
+from refdop.errors import RefdopError  # noqa: E402
 
 DEFAULT_SEEDS = 3
 TASKS = ("nav", "fetch", "handover")

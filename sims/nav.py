@@ -30,10 +30,11 @@ Noise (Sec. 4.1): with probability `noise` (0.05) the joint action is replaced
 by a uniformly random joint action (which may be the same one).
 
 ## Observation Space
-`observe(s)` is float32 `[1, S, S]` in [0, 1] (S = 32 by default), drawn with
-Pillow from an overlooking camera: robot j is a filled disc of grey level
-`LEVELS[j]`, its target a hollow square border of the same level, on black.
-`observe_u8` is the same picture as uint8, and `observe == observe_u8 / 255`.
+`observe(s)` is float32 `[3, S, S]` in [0, 1] (S = 32 by default), an RGB picture
+drawn with Pillow from an overlooking camera, channels first: robot j is a filled
+disc of the pure colour of channel j (red, green, blue), its target a hollow square
+border of the same colour, on black. Each channel thus shows one robot and its
+target. `observe_u8` is the same picture as uint8; `observe == observe_u8 / 255`.
 
 ## State
 int64 `[6]`: `(p0, p1, p2, g0, g1, g2)`, the squares of the robots and of their
@@ -41,11 +42,15 @@ targets, square = 4 * row + col. `key(s) = sum_j p_j 16^j + 4096 sum_j g_j 16^j`
 
 ## Rewards
 With `D(s) = sum_j |row(p_j) - row(g_j)| + |col(p_j) - col(g_j)|` the sum of the
-robots' shortest-path lengths (Manhattan distance: the grid has no walls),
+robots' shortest-path lengths (Manhattan distance: the grid has no walls) and
+`D_MAX = 18` its largest value (three robots, six steps each),
 
-    r(s, a, s') = 1 / (1 + D(s'))
+    r(s, a, s') = 1 - D(s') / D_MAX
 
-so r lies in [1/19, 1] and equals 1 exactly when every robot is on its target.
+so r lies in [0, 1], falls by 1/18 with every step of path still to go, and equals
+1 exactly when every robot is on its target. (The paper says "normalized between
+[0, 1]" and "inversely proportional" to the summed path lengths; PAPER_NOTES.md
+explains why we read that as a linear fall rather than 1 / (1 + D).)
 
 ## Starting State (Delta)
 Targets are fixed (`targets`, default squares 15, 12, 3: each robot crosses the
@@ -71,8 +76,9 @@ from sims.base import Simulator
 
 N_ROBOTS = 3
 SIDE = 4
+D_MAX = 18  # largest D(s): three robots, six steps each
 MOVES = ("noop", "up", "down", "right", "left")
-LEVELS = (255, 170, 95)  # grey level per robot in observations; distinct and far apart
+OBS_COLOURS = ((255, 0, 0), (0, 255, 0), (0, 0, 255))  # robot j: pure channel j
 COLOURS = ((220, 50, 47), (38, 160, 60), (38, 110, 220))  # red, green, blue for people
 
 
@@ -160,7 +166,7 @@ def _step_batch_kernel(states, actions, u, noise, n_actions,
     for k in range(states.shape[0]):
         dist = _step_into(states[k], actions[k], u[k, 0], u[k, 1], noise, n_actions, p, d,
                           out_states[k])
-        out_rewards[k] = 1.0 / (1.0 + dist)
+        out_rewards[k] = 1.0 - dist / 18.0  # D_MAX
         out_terminal[k] = dist == 0
 
 
@@ -188,7 +194,7 @@ class Nav(Simulator):
         self.action_names = tuple(action_name(a) for a in range(5 ** N_ROBOTS))
         self.state_shape = (2 * N_ROBOTS,)
         self.state_dtype = np.dtype(np.int64)
-        self.obs_shape = (1, obs_size, obs_size)
+        self.obs_shape = (3, obs_size, obs_size)
         self._cell = obs_size // SIDE
         self._background = self._draw_targets()
 
@@ -218,8 +224,8 @@ class Nav(Simulator):
         return bool(np.array_equal(state[:N_ROBOTS], state[N_ROBOTS:]))
 
     def reward(self, state) -> float:
-        """r = 1 / (1 + D(s)) of the module docstring, for a state reached by a step."""
-        return 1.0 / (1.0 + distance_sum(state))
+        """r = 1 - D(s) / D_MAX of the module docstring, for a state reached by a step."""
+        return 1.0 - distance_sum(state) / D_MAX
 
     # --- identity -------------------------------------------------------------------------
     def key(self, state) -> int:
@@ -237,10 +243,10 @@ class Nav(Simulator):
         return (x0, y0, x0 + self._cell - 1 - inset, y0 + self._cell - 1 - inset)
 
     def _draw_targets(self, targets=None) -> Image.Image:
-        img = Image.new("L", self.obs_shape[1:], 0)
+        img = Image.new("RGB", self.obs_shape[1:], (0, 0, 0))
         draw = ImageDraw.Draw(img)
         for j, g in enumerate(self.targets if targets is None else targets):
-            draw.rectangle(self._box(g, 0), outline=LEVELS[j])
+            draw.rectangle(self._box(g, 0), outline=OBS_COLOURS[j])
         return img
 
     def observe_u8(self, state) -> np.ndarray:
@@ -248,8 +254,8 @@ class Nav(Simulator):
         img = self._background.copy() if same else self._draw_targets(state[N_ROBOTS:])
         draw = ImageDraw.Draw(img)
         for j in range(N_ROBOTS):
-            draw.ellipse(self._box(state[j], max(1, self._cell // 8)), fill=LEVELS[j])
-        return np.asarray(img, np.uint8)[None]
+            draw.ellipse(self._box(state[j], max(1, self._cell // 8)), fill=OBS_COLOURS[j])
+        return np.ascontiguousarray(np.asarray(img, np.uint8).transpose(2, 0, 1))
 
     def render_rgb(self, state, size: int = 256) -> np.ndarray:
         cell = size // SIDE

@@ -12,12 +12,14 @@ from refdop.seeding import STREAMS, make_streams
 
 def test_paper_defaults():
     c = cfg.Config()
-    assert (c.H, c.M, c.lambda0, c.eps_A, c.C, c.lr, c.gamma, c.noise) == \
-        (4, 3, 0.5, 0.3, 0.7, 0.15, 0.8, 0.05)
+    assert (c.H, c.M, c.lambda0, c.eps_A, c.C, c.gamma, c.noise) == \
+        (4, 3, 0.5, 0.3, 0.7, 0.8, 0.05)
     assert cfg.preset("nav").iterations == 10
     assert cfg.preset("fetch").iterations == 7
     h = cfg.preset("handover")
-    assert (h.iterations, h.lr) == (3, 0.2)
+    # the paper's alpha (0.15; handover 0.2) diverges with our network (PAPER_NOTES.md):
+    # our lr is 1e-3, and handover keeps the paper's ratio 0.2 / 0.15
+    assert c.lr == 1e-3 and h.iterations == 3 and h.lr == pytest.approx(1e-3 * 0.2 / 0.15)
 
 
 def test_every_field_documented():

@@ -38,8 +38,13 @@ def test_image_key_agrees_with_exact_key_below_smallest_pixel_difference():
                           exact_keys[:, None] == exact_keys[None, :])
 
 
-def test_large_xi_merges_states():
-    sim = Nav()
-    states = _all_states()[:50]
-    keyer = ImageKeyer(sim.observe_u8, 1.0)  # every image is within 1.0 of every other
-    assert len(set(keyer.keys(states).tolist())) == 1
+def test_xi_above_the_differences_merges_states():
+    """Images that differ by at most 10 grey levels are one state once xi > 10 / 255."""
+    def observe(s):
+        return np.full((1, 4, 4), int(s[0]), np.uint8)
+
+    states = np.arange(11)[:, None]
+    assert len(set(ImageKeyer(observe, 10.5 / 255).keys(states).tolist())) == 1
+    assert len(set(ImageKeyer(observe, 0.5 / 255).keys(states).tolist())) == 11
+    # the first representative wins: 0..5 are within 5 of image 0, 6..10 of image 6
+    assert ImageKeyer(observe, 5.5 / 255).keys(states).tolist() == [0] * 6 + [1] * 5

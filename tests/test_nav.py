@@ -28,7 +28,7 @@ def test_random_action_sequences_keep_invariants(seed, actions):
         assert np.array_equal(s, before), "step must not modify its input"
         assert valid(s2)
         assert 0.0 <= r <= 1.0
-        assert r == 1.0 / (1.0 + distance_sum(s2))
+        assert r == 1.0 - distance_sum(s2) / 18.0
         assert term == (distance_sum(s2) == 0) == SIM.is_terminal(s2)
         assert (r == 1.0) == term
         # robots move at most one square (Manhattan) per step
@@ -76,7 +76,9 @@ def test_collision_rules_by_hand():
 def test_reward_formula_on_paper():
     s = np.array([0, 5, 3, 15, 12, 3])  # D = 6 + (2 + 1) + 0 = 9
     assert distance_sum(s) == 9
-    assert SIM.reward(s) == pytest.approx(1 / 10)
+    assert SIM.reward(s) == 0.5
+    far = np.array([15, 0, 3, 0, 15, 12])  # every robot in the opposite corner: D = 18
+    assert SIM.reward(far) == 0.0 and distance_sum(far) == 18
 
 
 def test_start_states_are_valid_and_not_solved():
@@ -125,7 +127,7 @@ def test_observe_shape_dtype_and_distinct():
     while np.array_equal(a, b):
         b = SIM.reset(rng)
     oa, ob = SIM.observe(a), SIM.observe(b)
-    assert oa.shape == (1, 32, 32) == SIM.obs_shape and oa.dtype == np.float32
+    assert oa.shape == (3, 32, 32) == SIM.obs_shape and oa.dtype == np.float32
     assert 0.0 <= oa.min() and oa.max() <= 1.0
     assert not np.array_equal(oa, ob)
     assert np.array_equal(oa, SIM.observe_u8(a).astype(np.float32) / np.float32(255))

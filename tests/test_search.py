@@ -39,7 +39,7 @@ def test_random_uct_expands_one_action_per_depth_and_vanilla_all():
 
 
 def test_dop_candidates_are_the_admissible_set():
-    sim, search, _ = run_case("dop")
+    sim, search, _ = run_case("dop", params=SearchParams(eps_mode="offset"))
     tr = search.tree
     searched = np.flatnonzero(tr.candidate[: tr.n_nodes].any(1))
     assert searched.size > 0

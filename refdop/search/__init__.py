@@ -7,3 +7,7 @@ from refdop.search.uct import VARIANTS, Search, SearchParams, SearchResult, Tran
 
 __all__ = ["ROOT", "UNEXPANDED", "VARIANTS", "ExploredStates", "ImageKeyer", "Search",
            "SearchParams", "SearchResult", "Transitions", "Tree", "admissible_set"]
+
+from refdop.search.dot import to_dot  # noqa: E402  (after the names it draws on)
+
+__all__ += ["to_dot"]

@@ -81,7 +81,7 @@ class SearchParams:
     C: float = 0.7
     gamma: float = 0.8
     eps_A: float = 0.3
-    eps_mode: str = "offset"
+    eps_mode: str = "probability"
     rollout_cap: int = 10
     descents: int = 1
     terminal: str = "absorbing"
@@ -105,7 +105,10 @@ class Search:
 
     Attributes:
         tree: refdop.search.tree.Tree, the statistics shared by all calls.
-        explored: ExploredStates, every state key the search generated.
+        explored: ExploredStates, the states the search explored: expanded children,
+            executed steps and search roots, i.e. the states of the tree (the paper's
+            x-axis; see PAPER_NOTES.md, "Explored states").
+        generated: ExploredStates, every state the search generated, roll-outs included.
         nodes_expanded: (node, action) expansions so far (one simulator step each).
         sim_calls: simulator steps so far (expansions, executions and roll-outs).
     """
@@ -118,13 +121,16 @@ class Search:
         self.key_fn = key_fn if key_fn is not None else sim.keys
         self.tree = T.Tree(sim.n_actions, capacity)
         self.explored = ExploredStates()
+        self.generated = ExploredStates()
         self.nodes_expanded = 0
         self.sim_calls = 0
         self._cand_sum = self._cand_nodes = 0
 
     def start_iteration(self) -> None:
-        """Reset the per-iteration statistics (candidates_mean)."""
+        """Start counting new states and candidate-set sizes for a new iteration."""
         self._cand_sum = self._cand_nodes = 0
+        self.explored.start_iteration()
+        self.generated.start_iteration()
 
     def candidates_mean(self) -> float:
         """Mean candidate-set size |A~| over the nodes searched since start_iteration."""
@@ -134,6 +140,7 @@ class Search:
     def _node(self, states, depth, terminals) -> np.ndarray:
         keys = self.key_fn(states)
         self.explored.add(keys)
+        self.generated.add(keys)
         return self.tree.nodes_for(keys, depth, terminals)
 
     def _candidates(self, n, s, lam, rng, q_fn):
@@ -183,7 +190,7 @@ class Search:
             a = np.asarray(policy(states[idx], rng), np.int64)
             nxt, r, term = self.sim.step_batch(states[idx], a, rng)
             self.sim_calls += idx.size
-            self.explored.add(self.key_fn(nxt))
+            self.generated.add(self.key_fn(nxt))
             if p.keep_rollouts:
                 record.append(Transitions(states[idx].copy(), a, r, nxt, term))
             G[idx] += disc[idx] * r

@@ -1,0 +1,81 @@
+"""Q_theta.UPDATE(D^{0:i}, alpha, gamma) of Algorithm 1: Eq. 1 minimised with Adam (Sec. 3.1).
+
+Sec. 3.1: "the network is always re-trained using mini-batches of samples randomly
+selected within D^{0:i}, until the dataset is exhaustively used", minimising the L2
+loss of Eq. 1 with Adam at learning rate alpha (the optimiser's lr).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from refdop.dataset import Dataset
+from refdop.errors import NumericalError, RefdopError
+from refdop.nn.adam import Adam
+from refdop.nn.qnet import QNetwork
+
+
+def check_finite(loss: float, grads: dict[str, np.ndarray], iteration: int, step: int) -> None:
+    """Raise NumericalError (one line, naming iteration and step) on a nan/inf loss or gradient.
+
+    sum(g^2) is nan when any entry is nan and inf when one is inf (or when the squares
+    overflow, which is a divergence too), so one dot product per array is the check.
+    """
+    where = f"Q update diverged at iteration {iteration}, step {step}"
+    if not math.isfinite(loss):
+        raise NumericalError(f"{where}: loss is {loss} (try a smaller lr)")
+    for name, g in grads.items():
+        with np.errstate(over="ignore"):  # an overflow to inf is what we are looking for
+            sq = float(np.dot(g.ravel(), g.ravel()))
+        if not math.isfinite(sq):
+            raise NumericalError(f"{where}: gradient of {name} has sum of squares {sq} "
+                                 f"(try a smaller lr)")
+
+
+def q_update(net: QNetwork, opt: Adam, dataset: Dataset, *, gamma: float, batch_size: int,
+             passes: int, rng: np.random.Generator, terminal: str = "absorbing",
+             iteration: int, target_net: QNetwork | None = None) -> dict:
+    """Q_theta.UPDATE(D^{0:i}, alpha, gamma) (Algorithm 1; Sec. 3.1, Eq. 1).
+
+    For each of `passes` passes, one seeded permutation of D^{0:i} cut into mini-batches
+    (Dataset.batches); for each mini-batch, one Adam step on
+
+        L = 1/(2B) sum_b (Q(s_b, a_b) - y_b)^2,   y_b = r_b + gamma max_a' Qt(s'_b, a')
+
+    (terminal targets and Qt as in QNetwork.td_targets). With target_net=None the
+    targets use the current network, re-evaluated at every step (DOP); the DQN
+    baseline passes its frozen copy.
+
+    Parameters
+    ----------
+    net : the network trained in place; `opt` must be Adam(net.params, ...).
+    dataset : D^{0:i}, not empty.
+    gamma, terminal, target_net : as in QNetwork.td_targets.
+    batch_size, passes : mini-batch size and passes over D^{0:i} (>= 1).
+    rng : Generator for the mini-batch order.
+    iteration : i, named in the NumericalError message.
+
+    Returns
+    -------
+    {"loss": mean mini-batch loss (before each step), "last_loss": the last one,
+     "steps": number of Adam steps, "transitions": len(dataset)}
+
+    Raises
+    ------
+    NumericalError when a loss or a gradient is nan or inf (the step is not taken).
+    """
+    if opt.params is not net.params:
+        raise RefdopError("q_update: opt must be built on net.params (Adam(net.params, ...))")
+    if len(dataset) == 0:
+        raise RefdopError(f"q_update at iteration {iteration}: D^{{0:i}} is empty; "
+                          "aggregate transitions first (Alg. 1 line 3)")
+    losses = []
+    for step, batch in enumerate(dataset.batches(batch_size, rng, passes), start=1):
+        loss, grads = net.td_loss_and_grads(batch, gamma, terminal, target_net)
+        check_finite(loss, grads, iteration, step)
+        opt.step(grads)
+        losses.append(loss)
+    return {"loss": float(np.mean(losses)), "last_loss": losses[-1], "steps": len(losses),
+            "transitions": len(dataset)}

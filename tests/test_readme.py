@@ -1,0 +1,33 @@
+"""The README's two commands come first, and .ci/run runs the test command verbatim."""
+
+import os
+import re
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _blocks():
+    with open(os.path.join(ROOT, "README.md"), encoding="utf-8") as fh:
+        text = fh.read()
+    return text, re.findall(r"```(?:bash|sh)?\n(.*?)```", text, flags=re.S)
+
+
+def _commands(path):
+    with open(path, encoding="utf-8") as fh:
+        return [ln.strip() for ln in fh if ln.strip() and not ln.lstrip().startswith("#")
+                and not ln.startswith("set ") and not ln.startswith("cd ")]
+
+
+def test_two_commands_come_first():
+    text, blocks = _blocks()
+    main, tests = blocks[0].strip(), blocks[1].strip()
+    assert "pip install" in main and main.endswith("python -m refdop.run nav")
+    assert "pip install" in tests and "pytest" in tests
+    # nothing but the title and a short paragraph before them
+    assert text.index("```") < 1200
+
+
+def test_ci_runs_the_readme_test_command_exactly():
+    _, blocks = _blocks()
+    assert _commands(os.path.join(ROOT, ".ci", "run")) == [blocks[1].strip()]
+    assert os.access(os.path.join(ROOT, ".ci", "run"), os.X_OK)
