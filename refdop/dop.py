@@ -126,6 +126,9 @@ def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
     if history is not None:
         history.search = search
     rng_search = streams.search
+    # The same evaluation episodes under a uniformly random policy: the floor to beat.
+    floor = evaluate(sim, RandomPolicy(sim.n_actions), config.eval_episodes,
+                     config.eval_horizon, streams.evaluation)["reward"]
     for i in range(1, config.iterations + 1):
         t0 = time.perf_counter()
         lam = cfg.lambda_schedule(config, i)
@@ -162,6 +165,7 @@ def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
         t_end = time.perf_counter()
         metrics = dict(
             reward=ev["reward"], reward_std=ev["reward_std"], success=ev["success"],
+            random_policy_reward=floor,
             states_explored=search.explored.total, states_new=search.explored.new_this_iteration,
             states_generated=search.generated.total,
             states_generated_new=search.generated.new_this_iteration,

@@ -28,8 +28,9 @@ def summarise(runs: list[list[dict]]) -> dict[str, np.ndarray]:
     reward = np.array([[r[i]["reward"] for i in range(n)] for r in runs])
     states = np.array([[r[i]["states_explored"] for i in range(n)] for r in runs], float)
     new = np.array([[r[i]["states_new"] for i in range(n)] for r in runs], float)
+    floor = np.mean([r[0].get("random_policy_reward", np.nan) for r in runs])
     return dict(reward_mean=reward.mean(0), reward_std=reward.std(0),
-                states_mean=states.mean(0), new_mean=new.mean(0))
+                states_mean=states.mean(0), new_mean=new.mean(0), floor=floor)
 
 
 def make_figure(task: str, by_algo: dict[str, list[list[dict]]], path: str) -> None:
@@ -51,6 +52,10 @@ def make_figure(task: str, by_algo: dict[str, list[list[dict]]], path: str) -> N
         ax_s.bar(x, old, width, color=colour, label=label)
         ax_s.bar(x, s["new_mean"], width, bottom=old, color="0.6",
                  label="new in iteration i" if k == 0 else None)
+    floors = [summarise(v)["floor"] for v in by_algo.values()]
+    if np.isfinite(floors).all():
+        ax_r.axhline(float(np.mean(floors)), color="0.4", ls="--", lw=1,
+                     label="random policy")
     ax_r.set_ylabel("cumulative reward")
     ax_r.set_title(f"(a) Rewards: {task}, mean +- std over {n_seeds} seed(s)")
     ax_r.legend(loc="lower right", fontsize=8)

@@ -86,7 +86,7 @@ class Sweep:
         for s in todo:
             self.metrics[algo][s] = []
         for i in range(1, I + 1):
-            secs = 0.0
+            secs = sum(stored[s][i]["timing"].get("total", 0.0) for s in done)
             for s in todo:
                 rec = next(gens[s])
                 m = _normalised(rec.metrics)
@@ -153,9 +153,18 @@ class Sweep:
                          f"{r.std():.2f} (max {self.config.eval_horizon}), goal reached in "
                          f"{np.mean([m['success'] for m in last]):.0%} of evaluation "
                          f"episodes, {st:.0f} states explored")
+        first = self.metrics[self.algos[0]][self.seeds[0]][0]
+        if "random_policy_reward" in first:
+            floor = np.mean([self.metrics[self.algos[0]][s][0]["random_policy_reward"]
+                             for s in self.seeds])
+            lines.append(f"  {'random':>11}: cumulative reward {floor:.2f} for a uniformly random "
+                         "policy on the same evaluation episodes")
         if "dop" in final and "vanilla-uct" in final and final["vanilla-uct"] > 0:
             lines.append(f"  DOP explored {1 - final['dop'] / final['vanilla-uct']:.0%} fewer "
                          "states than vanilla-UCT (the paper reports ~45% on nav).")
+        if self.algos == ["dop"]:
+            lines.append("  Compare with the baselines, as in the paper's Fig. 3: "
+                         "--algo vanilla-uct,random-uct,dop")
         lines.append(f"  Results: {self.results.path}\n  Figure:  "
                      f"{os.path.join(self.out, 'figure.png')}")
         return "\n".join(lines)

@@ -22,7 +22,8 @@ def fake_q(sim):
     return q
 
 
-def run_case(variant, seed=0, calls=6, params=SearchParams(), noise=0.05):
+def run_case(variant, seed=0, calls=6, params=None, noise=0.05):
+    params = SearchParams() if params is None else params
     sim = Nav(noise=noise)
     rng = np.random.default_rng(seed)
     search = Search(sim, variant, params, capacity=8)  # tiny: forces growth

@@ -155,3 +155,17 @@ def test_help_lists_tasks_algos_and_every_key():
                  *cfg.field_names()):
         assert word in p.stdout, word
     assert "lambda0" in p.stdout and "0.5" in p.stdout
+
+
+@pytest.mark.parametrize("task", ["fetch", "handover"])
+def test_fetch_and_handover_run_end_to_end(task, tmp_path):
+    out = tmp_path / task
+    args = [task, "--algo", "dop,vanilla-uct,random-uct", "--iterations", "2", "--seeds", "1",
+            "--set", "T=2", "--quiet", "--out", str(out)]
+    assert main(args) == 0
+    r = rows(out / "results.jsonl")
+    assert [(x["algo"], x["iteration"]) for x in r] == [
+        ("dop", 1), ("dop", 2), ("vanilla-uct", 1), ("vanilla-uct", 2),
+        ("random-uct", 1), ("random-uct", 2)]
+    assert all(0.0 <= x["metrics"]["reward"] <= x["config"]["eval_horizon"] for x in r)
+    assert (out / "figure.png").exists() and (out / "qnet-seed0.npz").exists()

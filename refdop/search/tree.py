@@ -129,26 +129,37 @@ def ucb_scores(values, eta_row, candidate, C, is_sum=False):
 
 
 @njit(cache=True)
+def _value_of(values, eta_row, a, is_sum):
+    """The value term of action a: Q (values[a]) or the mean return (values[a] / eta[a])."""
+    if not is_sum:
+        return values[a]
+    return values[a] / eta_row[a] if eta_row[a] > 0 else 0.0
+
+
+@njit(cache=True)
 def _argmax_ties(scores, values, eta_row, is_sum, u):
-    """argmax of scores; ties break by value, then by the floor(u * n_ties)-th tie."""
-    best, best_v, n_ties, first = -np.inf, -np.inf, 0, -1
+    """argmax of scores; ties break by value, then by the floor(u * n_ties)-th tie.
+
+    The first pass finds the best score; only tied actions (rare, but all of them while
+    every candidate is unvisited) are looked at again.
+    """
+    best, first = -np.inf, -1
     for a in range(scores.shape[0]):
-        sc = scores[a]
-        if sc == -np.inf:
-            continue
-        v = values[a] / eta_row[a] if is_sum and eta_row[a] > 0 else (
-            0.0 if is_sum else values[a])
-        if sc > best or (sc == best and v > best_v):
-            best, best_v, n_ties, first = sc, v, 1, a
-        elif sc == best and v == best_v:
-            n_ties += 1
-    if n_ties <= 1:
-        return first
-    pick = min(int(u * n_ties), n_ties - 1)
+        if scores[a] > best:
+            best, first = scores[a], a
+    best_v, n_ties, top = -np.inf, 0, first
     for a in range(first, scores.shape[0]):
-        v = values[a] / eta_row[a] if is_sum and eta_row[a] > 0 else (
-            0.0 if is_sum else values[a])
-        if scores[a] == best and v == best_v:
+        if scores[a] == best:
+            v = _value_of(values, eta_row, a, is_sum)
+            if v > best_v:
+                best_v, n_ties, top = v, 1, a
+            elif v == best_v:
+                n_ties += 1
+    if n_ties <= 1:
+        return top
+    pick = min(int(u * n_ties), n_ties - 1)
+    for a in range(top, scores.shape[0]):
+        if scores[a] == best and _value_of(values, eta_row, a, is_sum) == best_v:
             if pick == 0:
                 return a
             pick -= 1
