@@ -66,9 +66,10 @@ class Dataset:
         next_obs_u8 (N, C, H, W) uint8           Simulator.observe_u8(s_{t+1})
         terminals (N,) bool                      s_{t+1} is terminal
 
-    `memory_per_transition()` for nav (1x32x32 images, int64 [6] states) is
-    1024 + 1024 (two images) + 48 + 48 (two states) + 8 + 8 + 1 = 2,161 bytes; the
-    arrays hold up to twice len(self) transitions after a doubling.
+    `memory_per_transition()` with 1x32x32 images and int64 [6] states is
+    1024 + 1024 (two images) + 48 + 48 (two states) + 8 + 8 + 1 = 2,161 bytes; with
+    nav's RGB 3x32x32 images it is 3072 + 3072 + 113 = 6,257 bytes. The arrays hold up
+    to twice len(self) transitions after a doubling.
     """
 
     def __init__(self, obs_shape: tuple[int, ...], state_shape: tuple[int, ...], state_dtype,

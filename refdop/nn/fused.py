@@ -88,20 +88,25 @@ def patch_view(xp: np.ndarray, P: int, stride: int, Hp: int, Wp: int) -> np.ndar
 
 def pool_max(y4: np.ndarray, out: np.ndarray, temps: tuple[np.ndarray, np.ndarray],
              wins: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> np.ndarray:
-    """out = max_o y4[o], as a tournament; records who won when `wins` is given.
+    """out = max_o y4[o]; as a tournament that records who won when `wins` is given.
 
     y4 : (4, F, N); out, temps : (F, N); wins : three bool (F, N) arrays or None.
     wins = (y1 > y0, y3 > y2, max(y2, y3) > max(y0, y1)). A strict > keeps the earlier
     candidate on ties, so the winner is the first maximum in row-major window order.
+    Without `wins` (inference) a running max reads less memory; max is exact, so both
+    orders give the same values (up to the sign of a zero).
     """
+    if wins is None:
+        np.maximum(y4[0], y4[1], out=out)
+        np.maximum(out, y4[2], out=out)
+        return np.maximum(out, y4[3], out=out)
     m01, m23 = temps
     np.maximum(y4[0], y4[1], out=m01)
     np.maximum(y4[2], y4[3], out=m23)
     np.maximum(m01, m23, out=out)
-    if wins is not None:
-        np.greater(y4[1], y4[0], out=wins[0])
-        np.greater(y4[3], y4[2], out=wins[1])
-        np.greater(m23, m01, out=wins[2])
+    np.greater(y4[1], y4[0], out=wins[0])
+    np.greater(y4[3], y4[2], out=wins[1])
+    np.greater(m23, m01, out=wins[2])
     return out
 
 
@@ -126,10 +131,10 @@ def route_to_winners(dpool: np.ndarray, wins: tuple, out: np.ndarray,
 def fresh(shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
     """np.empty(shape), with one element per 4 KiB page written by this thread.
 
-    When OpenBLAS's worker threads are the first to write a fresh page, the page
-    faults serialise them: the 64 x 2048 fc1 gradient at B = 32 took 215 us into
-    untouched memory against 60 us into touched memory (2 threads). Touching the pages
-    here first costs a strided write of one value per page.
+    Measured: the 64 x 2048 fc1 gradient gemm at B = 32 took 215 us when its output
+    was freshly allocated memory and 60 us when the memory had been written before,
+    with 2 OpenBLAS threads (no difference with 1): the worker threads take the page
+    faults. Touching the pages here first costs a strided write of one value per page.
     """
     a = np.empty(shape, dtype)
     a.reshape(-1)[::4096 // a.itemsize] = 0

@@ -44,7 +44,7 @@ from refdop.nn.layers import (
 PARAM_NAMES = ("conv.w", "conv.b", "fc1.w", "fc1.b", "fc2.w", "fc2.b")
 KERNEL = 3  # Sec. 3.1 gives no size; 3x3 with padding 1 keeps H and W at stride 1
 PAD = 1
-INFER_CHUNK = 256  # q_values runs larger batches in chunks of this many observations
+INFER_CHUNK = 64  # q_values runs larger batches in chunks: as fast per row as 256, 1/4 the buffers
 TERMINAL_MODES = ("absorbing", "mask")
 
 
@@ -265,7 +265,10 @@ class QNetwork:
         return obs
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """Q(s, .) for a batch of observations.
+        """Sec. 3.1: Q_theta(s, a) for every action a, for a batch of images of states s.
+
+        Reproducible for a given batch; a row can differ in its last bit from the same
+        observation computed in another batch (OpenBLAS picks kernels by matrix size).
 
         Parameters
         ----------
@@ -284,7 +287,8 @@ class QNetwork:
 
     # --- Eq. 1 ---------------------------------------------------------------------------------
     def _check_batch(self, batch, gamma: float, terminal: str, target_net) -> None:
-        if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 <= gamma < 1:
+        if (isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating))
+                or not 0 <= gamma < 1):
             raise RefdopError(f"gamma must be a number in [0, 1), got {gamma!r}")
         if terminal not in TERMINAL_MODES:
             raise RefdopError(f"terminal must be one of 'absorbing', 'mask', got {terminal!r}")
