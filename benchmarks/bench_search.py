@@ -167,7 +167,7 @@ def part_real(args) -> None:
 
         def __getattr__(self, name):
             attr = getattr(self.inner, name)
-            if name in ("step", "step_batch", "observe_batch_u8", "observe_u8", "reset"):
+            if name in ("step", "step_batch", "observe_batch_u8", "observe_u8", "reset", "keys"):
                 def timed(*a, **k):
                     t0 = time.perf_counter()
                     try:
@@ -197,7 +197,10 @@ def part_real(args) -> None:
         search.run(s, 0.5, rng, q_fn=live.q, rollout_policy=roll.act)
     clock.update(net=0.0, sim=0.0)
     t0 = time.perf_counter()
-    for s in starts[5:]:
+    for k, s in enumerate(starts[5:]):
+        if k % c.T == 0:  # a new iteration: DOP's Q cache starts empty (the net has changed)
+            live.forget()
+            roll.policy.forget()
         search.run(s, 0.5, rng, q_fn=live.q, rollout_policy=roll.act)
     total = (time.perf_counter() - t0) / args.calls
     net_t, sim_t = clock["net"] / args.calls, clock["sim"] / args.calls

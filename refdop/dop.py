@@ -25,16 +25,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 from refdop import config as cfg
+from refdop.baselines import UCTLearner
 from refdop.dataset import Dataset
 from refdop.evaluate import evaluate
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import q_update
 from refdop.policy import EpsilonGreedy, QPolicy, RandomPolicy
-from refdop.search import ImageKeyer, Search, SearchParams
+from refdop.search import ImageKeyer, Search, SearchParams, Transitions
 from refdop.seeding import make_streams
 
 ALGOS = ("dop", "vanilla-uct", "random-uct")
@@ -81,6 +83,10 @@ class DOPLearner:
                          else QPolicy(self.net.copy(), sim))  # pi^0
 
     def q_fn(self, states):
+        """Q_theta for the search. With one UPDATE per iteration, pi^{i-1}'s frozen copy
+        has the very same weights, so its cached rows serve both."""
+        if self.config.update == "iteration" and isinstance(self.previous, QPolicy):
+            return self.previous.q(states)
         return self.live.q(states)
 
     def dataset_size(self) -> int:
@@ -99,6 +105,7 @@ class DOPLearner:
                          passes=c.passes, rng=self.streams.minibatch, terminal=c.terminal,
                          iteration=i)
         self.loss = float(stats["loss"])
+        self.live.forget()  # the weights moved: cached Q rows are stale
 
     def next_policy(self):
         """Alg. 1 line 4: pi^i(s) = argmax_a Q_theta(s, a), frozen for iteration i+1."""
@@ -112,72 +119,89 @@ def _key_fn(sim, config: cfg.Config):
     return sim.keys
 
 
+class _Stopwatch:
+    """Wall time of an iteration, split into training, evaluation and the rest (search)."""
+
+    def __init__(self):
+        self.t0, self.parts = time.perf_counter(), {"train": 0.0, "eval": 0.0}
+
+    @contextmanager
+    def part(self, name: str):
+        t = time.perf_counter()
+        yield
+        self.parts[name] += time.perf_counter() - t
+
+    def timing(self) -> dict[str, float]:
+        total = time.perf_counter() - self.t0
+        return dict(search=total - sum(self.parts.values()), **self.parts, total=total)
+
+
+def _metrics(ev: dict, floor: float, search: Search, learner, n_new: int, lam: float) -> dict:
+    """The deterministic metrics of one iteration (results.jsonl's `metrics`)."""
+    return dict(
+        reward=ev["reward"], reward_std=ev["reward_std"], success=ev["success"],
+        random_policy_reward=floor,
+        states_explored=search.explored.total, states_new=search.explored.new_this_iteration,
+        states_generated=search.generated.total,
+        states_generated_new=search.generated.new_this_iteration,
+        nodes_expanded=search.nodes_expanded, sim_calls=search.sim_calls,
+        candidates_mean=search.candidates_mean(), transitions=n_new,
+        dataset=learner.dataset_size(), loss=learner.loss, lam=lam,
+        episode_rewards=ev["episode_rewards"])
+
+
 def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
                 history: History | None = None) -> Iterator[IterationRecord]:
-    """Run `algo` on `sim` for config.iterations iterations, yielding one record each."""
+    """Run `algo` on `sim` for config.iterations iterations, yielding one record each.
+
+    The loop is Algorithm 1; its line numbers are in the comments.
+    """
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
-    from refdop.baselines import UCTLearner  # the baselines import this module
-
     streams = make_streams(seed)
     search = Search(sim, algo, SearchParams.from_config(config), key_fn=_key_fn(sim, config))
     learner = (DOPLearner(sim, config, streams, search) if algo == "dop"
                else UCTLearner(sim, config, search))
     if history is not None:
         history.search = search
-    rng_search = streams.search
+    rng = streams.search
     # The same evaluation episodes under a uniformly random policy: the floor to beat.
     floor = evaluate(sim, RandomPolicy(sim.n_actions), config.eval_episodes,
                      config.eval_horizon, streams.evaluation)["reward"]
     for i in range(1, config.iterations + 1):
-        t0 = time.perf_counter()
+        clock = _Stopwatch()
         lam = cfg.lambda_schedule(config, i)
         rollout = EpsilonGreedy(learner.previous, config.rollout_eps, sim.n_actions)
         search.start_iteration()
-        s = sim.reset(streams.sim)                                   # s_0 ~ Delta
         n_new = 0
-        t_train = 0.0
+        s = sim.reset(streams.sim)                                     # s_0 ~ Delta
         for _t in range(1, config.T + 1):
-            if sim.is_terminal(s):
+            if sim.is_terminal(s):  # the goal was reached: start again from Delta
                 s = sim.reset(streams.sim)
-            a = int(learner.previous.act(s[None], rng_search)[0])
-            s, _, _ = sim.step(s, a, streams.sim)                    # line 1
-            result = search.run(s, lam, rng_search, q_fn=learner.q_fn,  # line 2
+            a = int(learner.previous.act(s[None], rng)[0])
+            s, _, _ = sim.step(s, a, streams.sim)                      # 1) s_t
+            result = search.run(s, lam, rng, q_fn=learner.q_fn,        # 2) D^i
                                 rollout_policy=rollout.act)
             batch = result.executed
-            if config.dataset_rollouts and len(result.rollouts):
-                batch = type(batch).concat([batch, result.rollouts], sim.state_shape,
+            if config.dataset_rollouts:
+                batch = Transitions.concat([batch, result.rollouts], sim.state_shape,
                                            sim.state_dtype)
-            learner.aggregate(batch)                                 # line 3
+            learner.aggregate(batch)                                   # 3) D^{0:i}
             n_new += len(batch)
             if config.update == "step":
-                t1 = time.perf_counter()
-                learner.update(i)
-                t_train += time.perf_counter() - t1
+                with clock.part("train"):
+                    learner.update(i)                                  # Q_theta.UPDATE
         if config.update == "iteration":
-            t1 = time.perf_counter()
-            learner.update(i)
-            t_train += time.perf_counter() - t1
-        policy = learner.next_policy()                               # line 4
-        t_search_end = time.perf_counter()
-        ev = evaluate(sim, policy, config.eval_episodes, config.eval_horizon,
-                      streams.evaluation)
-        t_end = time.perf_counter()
-        metrics = dict(
-            reward=ev["reward"], reward_std=ev["reward_std"], success=ev["success"],
-            random_policy_reward=floor,
-            states_explored=search.explored.total, states_new=search.explored.new_this_iteration,
-            states_generated=search.generated.total,
-            states_generated_new=search.generated.new_this_iteration,
-            nodes_expanded=search.nodes_expanded,
-            sim_calls=search.sim_calls, candidates_mean=search.candidates_mean(),
-            transitions=n_new, dataset=learner.dataset_size(), loss=learner.loss, lam=lam,
-            episode_rewards=ev["episode_rewards"])
-        timing = dict(search=t_search_end - t0 - t_train, train=t_train, eval=t_end - t_search_end,
-                      total=t_end - t0)
+            with clock.part("train"):
+                learner.update(i)                                      # Q_theta.UPDATE
+        policy = learner.next_policy()                                 # 4) pi^i
+        with clock.part("eval"):
+            ev = evaluate(sim, policy, config.eval_episodes, config.eval_horizon,
+                          streams.evaluation)
         if history is not None:
             history.policy = policy
-        yield IterationRecord(i, metrics, timing)
+        yield IterationRecord(i, _metrics(ev, floor, search, learner, n_new, lam),
+                              clock.timing())
     if history is not None:
         history.net = getattr(learner, "net", None)
         history.dataset = getattr(learner, "data", None)

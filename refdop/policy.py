@@ -29,18 +29,53 @@ class RandomPolicy:
 
 
 class QPolicy:
-    """pi(s) = argmax_a Q_theta(s, a) (lowest index on ties). `net` is used, not copied."""
+    """pi(s) = argmax_a Q_theta(s, a) (lowest index on ties). `net` is used, not copied.
+
+    Q rows are cached by exact state key, because searches and roll-outs evaluate the
+    same states over and over: call `forget()` whenever the network's weights change.
+    A state's row is computed in the first batch that contains it, so a run gives the
+    same Q bits every time (BLAS may round a row differently in another batch size).
+    """
+
+    MAX_CACHED = 200_000  # rows (125 actions: 100 MB at most); the cache restarts beyond
 
     def __init__(self, net, sim):
         self.net, self.sim = net, sim
+        self._cache: dict[int, np.ndarray] = {}   # state key -> Q row, float64 [A]
+        self._greedy: dict[int, int] = {}         # state key -> argmax of that row
+
+    def forget(self) -> None:
+        """Drop the cached Q rows (the network has changed)."""
+        self._cache.clear()
+        self._greedy.clear()
+
+    def _fill(self, states, keys: list[int]) -> None:
+        """Compute and cache the rows of the keys not cached yet (each key once)."""
+        cache = self._cache
+        todo: dict[int, int] = {}  # key -> first row with that key
+        for k, key in enumerate(keys):
+            if key not in cache:
+                todo.setdefault(key, k)
+        if not todo:
+            return
+        if len(cache) + len(todo) > self.MAX_CACHED:
+            self.forget()
+        obs = self.sim.observe_batch_u8(states[list(todo.values())])
+        q = np.asarray(self.net.q_values(obs.astype(np.float32) / np.float32(255)), np.float64)
+        for key, row, best in zip(todo, q, np.argmax(q, axis=1).tolist(), strict=True):
+            cache[key] = row
+            self._greedy[key] = best
 
     def q(self, states) -> np.ndarray:
         """Q_theta(s, .) for states [K, ...] -> float64 [K, A]."""
-        obs = self.sim.observe_batch_u8(states).astype(np.float32) / np.float32(255.0)
-        return np.asarray(self.net.q_values(obs), np.float64)
+        keys = self.sim.keys(states).tolist()
+        self._fill(states, keys)
+        return np.stack([self._cache[key] for key in keys])
 
     def act(self, states, rng=None):
-        return np.argmax(self.q(states), axis=1).astype(np.int64)
+        keys = self.sim.keys(states).tolist()
+        self._fill(states, keys)
+        return np.array([self._greedy[key] for key in keys], np.int64)
 
 
 class TreePolicy:

@@ -33,7 +33,7 @@ import time  # noqa: E402
 from refdop import config as cfg  # noqa: E402
 from refdop.errors import RefdopError  # noqa: E402
 
-DEFAULT_SEEDS = 5
+DEFAULT_SEEDS = 10
 TASKS = ("nav", "fetch", "handover")
 ALGOS = ("dop", "vanilla-uct", "random-uct")
 

@@ -170,6 +170,14 @@ def _step_batch_kernel(states, actions, u, noise, n_actions,
         out_terminal[k] = dist == 0
 
 
+@njit(cache=True)
+def _keys_kernel(states, out):
+    """key(s) = sum_j p_j 16^j + 4096 sum_j g_j 16^j for states int64 [K, 6] -> out [K]."""
+    for k in range(states.shape[0]):
+        s = states[k]
+        out[k] = s[0] + 16 * s[1] + 256 * s[2] + 4096 * (s[3] + 16 * s[4] + 256 * s[5])
+
+
 def action_name(a: int) -> str:
     """Name of joint action a, robot 0 first, e.g. 'up/noop/left'."""
     return "/".join(MOVES[(a // 5 ** j) % 5] for j in range(N_ROBOTS))
@@ -232,9 +240,9 @@ class Nav(Simulator):
         return int(self.keys(np.asarray(state)[None])[0])
 
     def keys(self, states):
-        w = 16 ** np.arange(N_ROBOTS, dtype=np.int64)
-        s = np.asarray(states, np.int64)
-        return s[:, :N_ROBOTS] @ w + 4096 * (s[:, N_ROBOTS:] @ w)
+        out = np.empty(len(states), np.int64)
+        _keys_kernel(np.ascontiguousarray(states, np.int64), out)
+        return out
 
     # --- pictures -------------------------------------------------------------------------
     def _box(self, cell: int, inset: int) -> tuple[int, int, int, int]:

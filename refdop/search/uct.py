@@ -178,26 +178,30 @@ class Search:
         self.sim_calls += todo.size
 
     def _rollouts(self, s, rng, policy, record: list) -> np.ndarray:
-        """Step (c): M roll-outs from s in lockstep; their discounted returns [M]."""
+        """Step (c): M roll-outs from s in lockstep; their discounted returns [M].
+
+        All roll-outs start together, so the discount gamma^k is one scalar; a roll-out
+        that reaches a terminal state adds gamma^k V(terminal) and leaves the batch.
+        """
         p = self.params
+        idx = np.arange(p.M)  # the roll-outs still running
         states = np.repeat(s[None], p.M, 0)
-        G, disc = np.zeros(p.M), np.ones(p.M)
-        alive = np.ones(p.M, bool)
+        G, disc = np.zeros(p.M), 1.0
         for _ in range(p.rollout_cap):
-            idx = np.flatnonzero(alive)
-            if idx.size == 0:
-                break
-            a = np.asarray(policy(states[idx], rng), np.int64)
-            nxt, r, term = self.sim.step_batch(states[idx], a, rng)
+            a = np.asarray(policy(states, rng), np.int64)
+            nxt, r, term = self.sim.step_batch(states, a, rng)
             self.sim_calls += idx.size
             self.generated.add(self.key_fn(nxt))
             if p.keep_rollouts:
-                record.append(Transitions(states[idx].copy(), a, r, nxt, term))
-            G[idx] += disc[idx] * r
-            disc[idx] *= p.gamma
-            G[idx] += np.where(term, disc[idx] * terminal_value(r, p.gamma, p.terminal), 0.0)
-            states[idx] = nxt
-            alive[idx[term]] = False
+                record.append(Transitions(states, a, r, nxt, term))
+            G[idx] += disc * r
+            disc *= p.gamma
+            if term.any():
+                G[idx[term]] += disc * terminal_value(r[term], p.gamma, p.terminal)
+                idx, nxt = idx[~term], nxt[~term]
+                if idx.size == 0:
+                    break
+            states = nxt
         return G
 
     # --- one call -------------------------------------------------------------------------
