@@ -94,6 +94,17 @@ class Simulator(ABC):
         """A larger colour frame for people: uint8 [H, W, 3]."""
 
 
+def batch_buffers(states, actions, rng: np.random.Generator, n_uniforms: int = 2):
+    """The arguments of a jitted batch step: contiguous int64 states [K, n] and actions [K],
+    the K x n_uniforms noise uniforms drawn from `rng`, and the output buffers
+    (next states like `states`, rewards float64 [K], terminals bool [K])."""
+    states = np.ascontiguousarray(states, np.int64)
+    actions = np.ascontiguousarray(actions, np.int64)
+    k = states.shape[0]
+    return (states, actions, rng.random((k, n_uniforms)), np.empty_like(states),
+            np.empty(k, np.float64), np.empty(k, np.bool_))
+
+
 def to_float_obs(obs_u8: np.ndarray) -> np.ndarray:
     """uint8 observations -> float32 in [0, 1], bit-identical to Simulator.observe."""
     return obs_u8.astype(np.float32) / np.float32(255.0)

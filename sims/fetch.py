@@ -85,7 +85,7 @@ from numba import njit
 from PIL import Image, ImageDraw
 
 from sims import fetch_ik
-from sims.base import Simulator
+from sims.base import Simulator, batch_buffers
 from sims.fetch_view import GRIPPER, VIEW, draw_arm, draw_scene, mapper
 
 ACTIONS = ("arm-up", "arm-down", "arm-forward", "arm-backward", "arm-right", "arm-left",
@@ -235,13 +235,7 @@ class Fetch(Simulator):
         return s, float(r), bool(t)
 
     def step_batch(self, states, actions, rng):
-        states = np.ascontiguousarray(states, np.int64)
-        actions = np.ascontiguousarray(actions, np.int64)
-        k = states.shape[0]
-        u = rng.random((k, 2))
-        out_s = np.empty_like(states)
-        out_r = np.empty(k, np.float64)
-        out_t = np.empty(k, np.bool_)
+        states, actions, u, out_s, out_r, out_t = batch_buffers(states, actions, rng)
         _step_batch_kernel(states, actions, u, self.noise, AXIS, DELTA, DIMS, self.valid,
                            ORIGIN, STEP, ANGLE_STEP, self.target, self.centre, SCALES, WEIGHTS,
                            self.reach_tol, out_s, out_r, out_t)

@@ -72,7 +72,7 @@ import numpy as np
 from numba import njit
 from PIL import Image, ImageDraw
 
-from sims.base import Simulator
+from sims.base import Simulator, batch_buffers
 
 N_ROBOTS = 3
 SIDE = 4
@@ -218,13 +218,7 @@ class Nav(Simulator):
         return s[0], float(r[0]), bool(t[0])
 
     def step_batch(self, states, actions, rng):
-        states = np.ascontiguousarray(states, np.int64)
-        actions = np.ascontiguousarray(actions, np.int64)
-        k = states.shape[0]
-        u = rng.random((k, 2))
-        out_s = np.empty_like(states)
-        out_r = np.empty(k, np.float64)
-        out_t = np.empty(k, np.bool_)
+        states, actions, u, out_s, out_r, out_t = batch_buffers(states, actions, rng)
         _step_batch_kernel(states, actions, u, self.noise, self.n_actions, out_s, out_r, out_t)
         return out_s, out_r, out_t
 
