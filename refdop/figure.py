@@ -51,7 +51,7 @@ def make_figure(task: str, by_algo: dict[str, list[list[dict]]], path: str) -> N
         old = s["states_mean"] - s["new_mean"]
         ax_s.bar(x, old, width, color=colour, label=label)
         ax_s.bar(x, s["new_mean"], width, bottom=old, color="0.6",
-                 label="new in iteration i" if k == 0 else None)
+                 label="new in iteration i" if k == len(algos) - 1 else None)
     floors = [summarise(v)["floor"] for v in by_algo.values()]
     if np.isfinite(floors).all():
         ax_r.axhline(float(np.mean(floors)), color="0.4", ls="--", lw=1,

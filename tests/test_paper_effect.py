@@ -1,13 +1,13 @@
 """The paper's effect on nav (Sec. 4.2, Fig. 3), at the main job's budget and seeds.
 
-Default config (I = 10, T = 10, the paper's meta-parameters), seeds 0..4, the same
-runs as `python -m refdop.run nav --algo vanilla-uct,random-uct,dop`. Measured when
-this test was written (means over the 5 seeds, final iteration):
+Default config (I = 10, T = 10, the paper's meta-parameters), seeds 0..4: the first
+half of the runs of `python -m refdop.run nav --algo vanilla-uct,random-uct,dop`.
+Measured when this test was written (means over the 5 seeds, final iteration):
 
     algo          reward   explored (tree)   generated (with roll-outs)
     DOP            11.61          631              1543
-    vanilla-UCT    10.39         2705              3134
-    random-UCT     10.76          338              2838
+    vanilla-UCT    10.39         2705              3159
+    random-UCT     10.76          338              2844
     random policy  10.10
 
 The margins below hold at these seeds with room to spare; they are not tuned to pass
