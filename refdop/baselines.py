@@ -16,7 +16,7 @@ from refdop.policy import TreePolicy
 class UCTLearner:
     """The 'learner' of a UCT baseline: its knowledge is the search tree itself."""
 
-    def __init__(self, sim, config, search):
+    def __init__(self, search):
         self.search = search
         self.previous = TreePolicy(search)
         self.loss = None

@@ -32,6 +32,7 @@ from typing import Any
 from refdop import config as cfg
 from refdop.baselines import UCTLearner
 from refdop.dataset import Dataset
+from refdop.errors import RefdopError
 from refdop.evaluate import evaluate
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import q_update
@@ -69,7 +70,7 @@ class History:
 class DOPLearner:
     """Q_theta, its optimiser and D^{0:i}: the learning half of Algorithm 1."""
 
-    def __init__(self, sim, config: cfg.Config, streams, search: Search):
+    def __init__(self, sim, config: cfg.Config, streams):
         self.sim, self.config, self.streams = sim, config, streams
         self.net = QNetwork(obs_shape=sim.obs_shape, n_actions=sim.n_actions,
                             conv_filters=config.conv_filters, hidden=config.hidden,
@@ -99,7 +100,12 @@ class DOPLearner:
                             batch.next_states, obs(batch.next_states), batch.terminals)
 
     def update(self, i: int) -> None:
-        """Q_theta.UPDATE(D^{0:i}, alpha, gamma): mini-batch passes of Eq. 1 with Adam."""
+        """Q_theta.UPDATE(D^{0:i}, alpha, gamma): mini-batch passes of Eq. 1 with Adam.
+
+        Skipped while D^{0:i} is still empty (every search so far started at the goal).
+        """
+        if len(self.data) == 0:
+            return
         c = self.config
         stats = q_update(self.net, self.opt, self.data, gamma=c.gamma, batch_size=c.batch_size,
                          passes=c.passes, rng=self.streams.minibatch, terminal=c.terminal,
@@ -113,10 +119,12 @@ class DOPLearner:
         return self.previous
 
 
-def _key_fn(sim, config: cfg.Config):
+def _key_fns(sim, config: cfg.Config):
+    """(key_fn, lookup_fn) of config.key: the exact key, or Sec. 3.2's image comparison."""
     if config.key == "image":
-        return ImageKeyer(sim.observe_u8, config.xi).keys
-    return sim.keys
+        keyer = ImageKeyer(sim.observe_u8, config.xi)
+        return keyer.keys, keyer.lookup
+    return sim.keys, sim.keys
 
 
 class _Stopwatch:
@@ -157,13 +165,18 @@ def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
     The loop is Algorithm 1; its line numbers are in the comments.
     """
     if algo not in ALGOS:
-        raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+        raise RefdopError(f"algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+    if sim.noise != config.noise:
+        raise RefdopError(f"the simulator's noise {sim.noise!r} differs from config.noise "
+                          f"{config.noise!r}; build it with sims.make(task, noise=config.noise)")
     streams = make_streams(seed)
-    search = Search(sim, algo, SearchParams.from_config(config), key_fn=_key_fn(sim, config))
-    learner = (DOPLearner(sim, config, streams, search) if algo == "dop"
-               else UCTLearner(sim, config, search))
-    if history is not None:
+    key_fn, lookup_fn = _key_fns(sim, config)
+    search = Search(sim, algo, SearchParams.from_config(config), key_fn, lookup_fn)
+    learner = DOPLearner(sim, config, streams) if algo == "dop" else UCTLearner(search)
+    if history is not None:  # live objects: they fill in as the run goes
         history.search = search
+        history.net = getattr(learner, "net", None)
+        history.dataset = getattr(learner, "data", None)
     rng = streams.search
     # The same evaluation episodes under a uniformly random policy: the floor to beat.
     floor = evaluate(sim, RandomPolicy(sim.n_actions), config.eval_episodes,
@@ -202,9 +215,6 @@ def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
             history.policy = policy
         yield IterationRecord(i, _metrics(ev, floor, search, learner, n_new, lam),
                               clock.timing())
-    if history is not None:
-        history.net = getattr(learner, "net", None)
-        history.dataset = getattr(learner, "data", None)
 
 
 def run_algorithm(sim, config: cfg.Config, seed: int, algo: str = "dop",

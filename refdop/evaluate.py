@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from refdop.seeding import generator
+from refdop.seeding import children, generator
 
 
 def start_states(sim, n: int, seq: np.random.SeedSequence) -> np.ndarray:
@@ -35,7 +35,7 @@ def evaluate(sim, policy, episodes: int, horizon: int,
         success: fraction of episodes that reached a terminal state.
         episode_rewards: the per-episode cumulative rewards.
     """
-    starts_seq, noise_seq, policy_seq = seq.spawn(3)
+    starts_seq, noise_seq, policy_seq = children(seq, 3)
     states = start_states(sim, episodes, starts_seq)
     noise_rng, policy_rng = generator(noise_seq), generator(policy_seq)
     total = np.zeros(episodes)

@@ -58,8 +58,11 @@ class QPolicy:
                 todo.setdefault(key, k)
         if not todo:
             return
-        if len(cache) + len(todo) > self.MAX_CACHED:
+        if len(cache) + len(todo) > self.MAX_CACHED:  # restart, with the whole batch to do
             self.forget()
+            todo = {}
+            for k, key in enumerate(keys):
+                todo.setdefault(key, k)
         obs = self.sim.observe_batch_u8(states[list(todo.values())])
         q = np.asarray(self.net.q_values(obs.astype(np.float32) / np.float32(255)), np.float64)
         for key, row, best in zip(todo, q, np.argmax(q, axis=1).tolist(), strict=True):
@@ -86,7 +89,7 @@ class TreePolicy:
 
     def act(self, states, rng):
         tr = self.search.tree
-        keys = np.ascontiguousarray(self.search.key_fn(states), np.int64)
+        keys = np.ascontiguousarray(self.search.lookup_fn(states), np.int64)
         out = np.empty(len(keys), np.int64)
         T.greedy_actions(keys, tr.tt_keys, tr.tt_nodes, tr.eta, tr.edge_value_sum, out)
         # Draw for every state, seen or not, so that the rng stream does not depend on

@@ -22,6 +22,7 @@ from refdop.errors import RefdopError
 
 REQUIRED = {"task": str, "algo": str, "seed": int, "iteration": int, "metrics": dict,
             "timing": dict, "config": dict, "version": str}
+METRICS = ("reward", "success", "states_explored", "states_new", "dataset")
 
 
 def record_line(task: str, algo: str, seed: int, iteration: int, metrics: dict,
@@ -50,6 +51,9 @@ def parse_line(text: str, where: str) -> dict[str, Any]:
                               f"{row[k]!r}")
     if row["iteration"] < 1:
         raise RefdopError(f"{where}: iteration must be an integer >= 1, got {row['iteration']}")
+    for k in METRICS:
+        if k not in row["metrics"]:
+            raise RefdopError(f"{where}: results line lacks the metric {k!r}")
     return row
 
 
@@ -60,21 +64,51 @@ class ResultsFile:
         self.path = path
 
     def load(self) -> dict[tuple[str, str, int], dict[int, dict]]:
-        """Stored rows by (task, algo, seed) and iteration. Raises on a corrupt file."""
+        """Stored rows by (task, algo, seed) and iteration. Raises on a corrupt file.
+
+        A last line without its newline is the trace of a write that was killed half
+        way: it is completed when it parses, and cut off otherwise (`self.dropped`).
+        """
         runs: dict[tuple[str, str, int], dict[int, dict]] = {}
+        self.dropped = False
         if not os.path.exists(self.path):
             return runs
-        with open(self.path, encoding="utf-8") as fh:
-            for lineno, text in enumerate(fh, 1):
-                if not text.strip():
-                    continue
-                row = parse_line(text, f"{self.path}:{lineno}")
-                key = (row["task"], row["algo"], row["seed"])
-                if row["iteration"] in runs.setdefault(key, {}):
-                    raise RefdopError(f"{self.path}:{lineno}: duplicate iteration "
-                                      f"{row['iteration']} of {key}")
-                runs[key][row["iteration"]] = row
+        with open(self.path, "rb") as fh:
+            data = fh.read()
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise RefdopError(f"{self.path}: not a results file (not UTF-8 text at byte "
+                              f"{e.start}); move it away or choose another --out") from None
+        lines = text.split("\n")
+        tail = lines.pop()  # "" when the file ends with a newline
+        if tail.strip():
+            try:
+                parse_line(tail, f"{self.path}:{len(lines) + 1}")
+                lines.append(tail)
+                self._repair(data, complete=True)
+            except RefdopError:
+                self._repair(data, complete=False)
+                self.dropped = True
+        for lineno, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            row = parse_line(line, f"{self.path}:{lineno}")
+            key = (row["task"], row["algo"], row["seed"])
+            if row["iteration"] in runs.setdefault(key, {}):
+                raise RefdopError(f"{self.path}:{lineno}: duplicate iteration "
+                                  f"{row['iteration']} of {key}")
+            runs[key][row["iteration"]] = row
         return runs
+
+    def _repair(self, data: bytes, complete: bool) -> None:
+        """End the file with a newline: add it after a whole last line, or cut a torn one."""
+        if complete:
+            with open(self.path, "ab") as fh:
+                fh.write(b"\n")
+        else:
+            with open(self.path, "r+b") as fh:
+                fh.truncate(data.rfind(b"\n") + 1)
 
     def append(self, line: str) -> None:
         """Append one line and flush it to disk, so an interruption loses nothing."""

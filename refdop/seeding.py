@@ -4,8 +4,9 @@
     sim, search, net_init, minibatch, evaluation = root.spawn(5)
 
 No code in refdop or sims touches NumPy's global RNG: every random choice
-draws from one of these Generators, passed in explicitly. Numba kernels take
-plain integers or uniforms drawn from them (`kernel_seed`).
+draws from one of these Generators, passed in explicitly. Numba kernels take the
+uniforms they need as arrays drawn from them, so a jitted and a plain-Python run
+consume the same numbers.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ class Streams:
     search: np.random.Generator
     net_init: np.random.Generator
     minibatch: np.random.Generator
-    evaluation: np.random.SeedSequence  # re-created per evaluation, so every one is identical
+    evaluation: np.random.SeedSequence  # evaluate() derives the same children every time
 
 
 def make_streams(seed: int) -> Streams:
@@ -42,6 +43,10 @@ def generator(seq: np.random.SeedSequence) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(seq))
 
 
-def kernel_seed(rng: np.random.Generator) -> int:
-    """An explicit 63-bit integer seed for a Numba kernel, drawn from `rng`."""
-    return int(rng.integers(0, 2**63 - 1))
+def children(seq: np.random.SeedSequence, n: int) -> list[np.random.SeedSequence]:
+    """The first n children of `seq`, the same on every call.
+
+    (`seq.spawn(n)` would hand out new children each time it is called.)
+    """
+    return [np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, k),
+                                   pool_size=seq.pool_size) for k in range(n)]

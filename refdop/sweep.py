@@ -15,6 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 import sims
+from refdop import __version__
 from refdop import config as cfg
 from refdop.dop import History, iterate_run
 from refdop.errors import RefdopError
@@ -57,23 +58,38 @@ class Sweep:
 
     # --- the runs -------------------------------------------------------------------------
     def _stored(self, algo: str):
+        """This algo's stored rows per seed, each checked against this sweep."""
         stored = self.results.load()
-        out = {}
+        if self.results.dropped:
+            self._say(f"{self.results.path}: dropped a torn last line (a write that was "
+                      "interrupted); it is recomputed")
+        out, I = {}, self.config.iterations
         for seed in self.seeds:
             rows = stored.get((self.task, algo, seed), {})
-            if rows:
-                any_row = next(iter(rows.values()))
-                diff = config_mismatch(any_row["config"], self.conf_dict)
+            for i, row in rows.items():
+                where = f"{self.results.path} ({algo} seed {seed} iteration {i})"
+                diff = config_mismatch(row["config"], self.conf_dict)
                 if diff:
-                    raise RefdopError(f"{self.results.path} holds {algo} seed {seed} made with "
-                                      f"another config ({diff}); choose another --out")
+                    raise RefdopError(f"{where} was made with another config ({diff}); "
+                                      "choose another --out")
+                if row["version"] != __version__:
+                    raise RefdopError(f"{where} was written by refdop {row['version']}, this "
+                                      f"is {__version__}; choose another --out")
+                if not 1 <= i <= I:
+                    raise RefdopError(f"{where}: iteration must be in [1, {I}]")
             out[seed] = rows
         return out
+
+    def _finished(self, algo: str, seed: int, rows: dict) -> bool:
+        """All iterations stored, and, for DOP, the checkpoint written too."""
+        if len(rows) != self.config.iterations:
+            return False
+        return algo != "dop" or os.path.exists(self._checkpoint_path(seed))
 
     def _run_algo(self, algo: str, sim, bar) -> None:
         stored = self._stored(algo)
         I = self.config.iterations
-        done = [s for s in self.seeds if len(stored[s]) == I]
+        done = [s for s in self.seeds if self._finished(algo, s, stored[s])]
         todo = [s for s in self.seeds if s not in done]
         for s in done:
             self.metrics[algo][s] = [stored[s][i]["metrics"] for i in range(1, I + 1)]
@@ -91,6 +107,8 @@ class Sweep:
                 rec = next(gens[s])
                 m = _normalised(rec.metrics)
                 secs += rec.timing["total"]
+                if i == I:  # before the last line, so a finished line implies its checkpoint
+                    self._save_checkpoint(histories[s])
                 if i in stored[s]:
                     if stored[s][i]["metrics"] != m:
                         raise RefdopError(f"{self.results.path}: resumed {algo} seed {s} "
@@ -104,18 +122,17 @@ class Sweep:
                 bar.update(1)
             self._say(self._row(algo, i, [self.metrics[algo][s][i - 1] for s in self.seeds],
                                 secs))
-        for s in todo:
-            for _ in gens[s]:  # run the generator to its end: it fills in the history
-                pass
-            self._save_checkpoint(histories[s])
+
+    def _checkpoint_path(self, seed: int) -> str:
+        return os.path.join(self.out, f"qnet-seed{seed}.npz")
 
     def _save_checkpoint(self, h: History) -> None:
         if h.net is None:
             return
         from refdop.nn.checkpoint import save_checkpoint
 
-        save_checkpoint(os.path.join(self.out, f"qnet-seed{h.seed}.npz"), h.net,
-                        config=self.conf_dict, extra=dict(task=h.task, seed=h.seed))
+        save_checkpoint(self._checkpoint_path(h.seed), h.net, config=self.conf_dict,
+                        extra=dict(task=h.task, seed=h.seed))
 
     def run(self) -> None:
         sim = sims.make(self.task, noise=self.config.noise)

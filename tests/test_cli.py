@@ -169,3 +169,46 @@ def test_fetch_and_handover_run_end_to_end(task, tmp_path):
         ("random-uct", 1), ("random-uct", 2)]
     assert all(0.0 <= x["metrics"]["reward"] <= x["config"]["eval_horizon"] for x in r)
     assert (out / "figure.png").exists() and (out / "qnet-seed0.npz").exists()
+
+
+def _finished_run(tmp_path, name="run"):
+    out = tmp_path / name
+    args = ["nav", "--iterations", "2", "--seeds", "2", "--set", "T=2", "--quiet", "--out",
+            str(out)]
+    assert main(args) == 0
+    return out, args
+
+
+@pytest.mark.parametrize("damage, needle", [
+    (lambda t: b"\xff\xfe not text\n", "not UTF-8"),
+    (lambda t: t.replace(b'"reward":', b'"rewrd":', 1), "lacks the metric 'reward'"),
+    (lambda t: t.replace(b'"iteration": 2', b'"iteration": 7', 1), "must be in [1, 2]"),
+    (lambda t: t.replace(b'"version": "', b'"version": "0.0.', 1), "written by refdop 0.0."),
+])
+def test_damaged_results_file_is_refused_in_one_line(tmp_path, capsys, damage, needle):
+    out, args = _finished_run(tmp_path)
+    res = out / "results.jsonl"
+    res.write_bytes(damage(res.read_bytes()))
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_torn_last_line_is_dropped_and_recomputed(tmp_path):
+    ref, args = _finished_run(tmp_path, "ref")
+    part = tmp_path / "part"
+    part.mkdir()
+    text = (ref / "results.jsonl").read_text()
+    (part / "results.jsonl").write_text(text[: len(text) - 40])  # killed mid-write
+    assert main([*args[:-1], str(part)]) == 0
+    assert without_timing(part / "results.jsonl") == without_timing(ref / "results.jsonl")
+
+
+def test_lost_checkpoint_is_written_again_on_resume(tmp_path):
+    out, args = _finished_run(tmp_path)
+    (out / "qnet-seed1.npz").unlink()
+    before = without_timing(out / "results.jsonl")
+    assert main(args) == 0
+    assert (out / "qnet-seed1.npz").exists()
+    assert without_timing(out / "results.jsonl") == before

@@ -9,7 +9,7 @@ def admissible_set(q: np.ndarray, lam: float, eps_A: float, mode: str = "offset"
                    rng: np.random.Generator | None = None) -> np.ndarray:
     """Eq. 2, Sec. 3.2: the actions DOP may expand in state s.
 
-        offset (Eq. 2, the default):
+        offset (Eq. 2 as printed; this function's default, not the config's):
             A~ = {a : Q(s, a) >= lambda * max_a' Q(s, a') + eps_A}  U  argmax_a Q(s, a)
         probability (Alg. 1's "probability for random admissible actions"):
             A~ = {a : Q(s, a) >= lambda * max_a' Q(s, a')}  U  argmax_a Q(s, a)
@@ -28,9 +28,10 @@ def admissible_set(q: np.ndarray, lam: float, eps_A: float, mode: str = "offset"
     Returns:
         bool [A], True for admissible actions.
 
-    Monotonicity: the set never grows when eps_A grows. When max Q >= 0 it never
-    grows when lambda grows; when max Q < 0, lambda * max Q falls as lambda grows,
-    so it never shrinks.
+    Monotonicity ('offset' mode; in 'probability' mode for the thresholded part, the
+    random extra action aside): the set never grows when eps_A grows. When max Q >= 0
+    it never grows when lambda grows; when max Q < 0, lambda * max Q falls as lambda
+    grows, so it never shrinks.
     """
     q = np.asarray(q, np.float64)
     if q.ndim != 1 or q.size == 0 or not np.all(np.isfinite(q)):

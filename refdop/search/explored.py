@@ -1,8 +1,10 @@
 """Explored-state accounting: the x-axis of the paper's figures (Sec. 4.2-4.4).
 
-A state is *explored* when the search generates it: as an expanded child, as an
-executed step, or inside a roll-out. Identity is a state key: the simulator's
-exact key, or the image comparison operator of Sec. 3.2 (`ImageKeyer`).
+`ExploredStates` is a set of state keys with per-iteration counts. The search keeps
+two (refdop.search.uct.Search): `explored`, the states it expanded or executed (the
+paper's x-axis), and `generated`, which adds the roll-out states. Identity is a
+state key: the simulator's exact key, or the image comparison operator of Sec. 3.2
+(`ImageKeyer`).
 """
 
 from __future__ import annotations
@@ -58,7 +60,8 @@ class ImageKeyer:
         self._reps = np.empty((0, 0), np.int16)  # [capacity, pixels], first _n rows used
         self._n = 0
 
-    def key_of_image(self, img_u8: np.ndarray) -> int:
+    def key_of_image(self, img_u8: np.ndarray, add: bool = True) -> int:
+        """The id of the first representative within xi; a new one (add) or -1 (not add)."""
         b = img_u8.tobytes()
         hit = self._exact.get(b)
         if hit is not None:
@@ -70,6 +73,8 @@ class ImageKeyer:
             if close.size:
                 self._exact[b] = int(close[0])
                 return int(close[0])
+        if not add:
+            return -1
         if self._n == len(self._reps):  # grow by doubling, keeping every representative
             grown = np.empty((max(64, 2 * self._n), flat.size), np.int16)
             if self._n:
@@ -81,7 +86,13 @@ class ImageKeyer:
         return self._n - 1
 
     def keys(self, states: np.ndarray) -> np.ndarray:
+        """Ids of states [K, ...] -> int64 [K]; unseen images become new representatives."""
         return np.array([self.key_of_image(self._observe_u8(s)) for s in states], np.int64)
+
+    def lookup(self, states: np.ndarray) -> np.ndarray:
+        """As keys, but read-only: -1 for an image that matches no representative."""
+        return np.array([self.key_of_image(self._observe_u8(s), add=False) for s in states],
+                        np.int64)
 
     def __len__(self) -> int:
         return self._n

@@ -31,6 +31,8 @@ arguments. They run unchanged as plain Python under NUMBA_DISABLE_JIT=1.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -116,7 +118,9 @@ def ucb_scores(values, eta_row, candidate, C, is_sum=False):
     total = 0
     for a in range(eta_row.shape[0]):
         total += eta_row[a]
-    log_total = np.log(total) if total > 0 else 0.0
+    # math.log is libm's log both jitted and in plain Python; np.log's SIMD loop can
+    # differ from it in the last bit, which would break JIT parity.
+    log_total = math.log(total) if total > 0 else 0.0
     out = np.empty(eta_row.shape[0], np.float64)
     for a in range(eta_row.shape[0]):
         n = max(float(eta_row[a]), 1.0)

@@ -113,12 +113,14 @@ class Search:
         sim_calls: simulator steps so far (expansions, executions and roll-outs).
     """
 
-    def __init__(self, sim, variant: str, params: SearchParams, key_fn=None,
+    def __init__(self, sim, variant: str, params: SearchParams, key_fn=None, lookup_fn=None,
                  capacity: int = 4096):
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
         self.sim, self.variant, self.params = sim, variant, params
         self.key_fn = key_fn if key_fn is not None else sim.keys
+        # read-only twin of key_fn, for policies that must not add states (ImageKeyer)
+        self.lookup_fn = lookup_fn if lookup_fn is not None else self.key_fn
         self.tree = T.Tree(sim.n_actions, capacity)
         self.explored = ExploredStates()
         self.generated = ExploredStates()
@@ -171,8 +173,7 @@ class Search:
             return
         nxt, r, term = self.sim.step_batch(np.repeat(s[None], todo.size, 0), todo, rng)
         children = self._node(nxt, depth + 1, term)
-        tr = self.tree  # _node may have grown (reallocated) the tree
-        tr.child[n, todo] = children
+        tr.child[n, todo] = children  # tr's arrays are read after _node, which may grow them
         tr.edge_reward[n, todo] = r
         self.nodes_expanded += todo.size
         self.sim_calls += todo.size
