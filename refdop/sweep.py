@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+from contextlib import contextmanager
 
 import numpy as np
 from tqdm import tqdm
@@ -21,6 +22,23 @@ from refdop.dop import History, iterate_run
 from refdop.errors import RefdopError
 from refdop.figure import LABELS, make_figure
 from refdop.results import ResultsFile, config_mismatch, record_line
+
+
+@contextmanager
+def _exclusive(path: str):
+    """Hold an exclusive lock on `path` (POSIX): two sweeps must not append to one file."""
+    try:
+        import fcntl
+    except ImportError:  # no advisory locks on this platform: go ahead unlocked
+        yield
+        return
+    with open(path, "w", encoding="utf-8") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise RefdopError(f"another refdop run is writing to {os.path.dirname(path)!r}; "
+                              "wait for it or choose another --out") from None
+        yield
 
 
 def _normalised(x):
@@ -135,6 +153,10 @@ class Sweep:
                         extra=dict(task=h.task, seed=h.seed))
 
     def run(self) -> None:
+        with _exclusive(os.path.join(self.out, ".lock")):
+            self._run()
+
+    def _run(self) -> None:
         sim = sims.make(self.task, noise=self.config.noise)
         total = len(self.algos) * len(self.seeds) * self.config.iterations
         if len(self.seeds) < 10:

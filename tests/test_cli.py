@@ -212,3 +212,14 @@ def test_lost_checkpoint_is_written_again_on_resume(tmp_path):
     assert main(args) == 0
     assert (out / "qnet-seed1.npz").exists()
     assert without_timing(out / "results.jsonl") == before
+
+
+def test_two_sweeps_cannot_write_one_out_dir(tmp_path):
+    fcntl = pytest.importorskip("fcntl")
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(out / ".lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running sweep holds it
+        p = cli("nav", "--iterations", "1", "--seeds", "1", "--out", str(out))
+    assert p.returncode == 2 and "another refdop run is writing" in p.stderr
+    assert not (out / "results.jsonl").read_text()
