@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from refdop.search import tree as T
-from sims.nav import _step_into
+from sims.nav import _keys_kernel, _step_into
 
 # cache=False: this loop calls kernels of other files, whose edits a cached copy would miss.
 
@@ -56,12 +56,9 @@ def classic_uct(root_state, n_sims, max_depth, rollout_len, C, gamma, noise, u,
     path_rewards = np.empty(max_depth, np.float64)
     leaf_ret = np.empty(1, np.float64)
     cand = np.ones(A, np.bool_)
-    w = np.array([1, 16, 256], np.int64)
     ui = 0
     term[0] = False
-    key[0] = 0
-    for j in range(3):
-        key[0] += root_state[j] * w[j] + 4096 * root_state[3 + j] * w[j]
+    _keys_kernel(root_state.reshape(1, 6), key)
     n_nodes = T.lookup_or_add(key, 0, term, 0, node_key, node_depth, node_terminal,
                               tt_keys, tt_nodes, one)
     for _ in range(n_sims):
@@ -76,9 +73,7 @@ def classic_uct(root_state, n_sims, max_depth, rollout_len, C, gamma, noise, u,
             ui += 3
             r[0] = 1.0 / (1.0 + dist)
             term[0] = dist == 0
-            key[0] = 0
-            for j in range(3):
-                key[0] += s2[j] * w[j] + 4096 * s2[3 + j] * w[j]
+            _keys_kernel(s2.reshape(1, 6), key)
             new = child[n, a] == -1
             n_nodes = T.lookup_or_add(key, h + 1, term, n_nodes, node_key, node_depth,
                                       node_terminal, tt_keys, tt_nodes, one)

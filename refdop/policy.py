@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from refdop.search import tree as T
+from sims.base import to_float_obs
 
 
 class RandomPolicy:
@@ -64,7 +65,7 @@ class QPolicy:
             for k, key in enumerate(keys):
                 todo.setdefault(key, k)
         obs = self.sim.observe_batch_u8(states[list(todo.values())])
-        q = np.asarray(self.net.q_values(obs.astype(np.float32) / np.float32(255)), np.float64)
+        q = np.asarray(self.net.q_values(to_float_obs(obs)), np.float64)
         for key, row, best in zip(todo, q, np.argmax(q, axis=1).tolist(), strict=True):
             cache[key] = row
             self._greedy[key] = best

@@ -80,7 +80,7 @@ class Simulator(ABC):
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         """The Q-network input: float32 [C, H, W] in [0, 1], exactly observe_u8 / 255."""
-        return self.observe_u8(state).astype(np.float32) / np.float32(255.0)
+        return to_float_obs(self.observe_u8(state))
 
     def observe_batch_u8(self, states: np.ndarray) -> np.ndarray:
         """`observe_u8` over a batch: [K, *state_shape] -> uint8 [K, C, H, W]."""

@@ -194,10 +194,9 @@ def select_action_mean(value_sum_row, eta_row, candidate, C, u):
 @njit(cache=True)
 def mean_values(eta_row, value_row):
     """Mean backed-up return per action, 0 where eta = 0 (the baselines' value term)."""
-    out = np.zeros(eta_row.shape[0], np.float64)
+    out = np.empty(eta_row.shape[0], np.float64)
     for a in range(eta_row.shape[0]):
-        if eta_row[a] > 0:
-            out[a] = value_row[a] / eta_row[a]
+        out[a] = _value_of(value_row, eta_row, a, True)
     return out
 
 
