@@ -19,7 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from refdop import algorithms  # noqa: E402
 from refdop import config as cfg  # noqa: E402
-from refdop.harness import Run, make_sim  # noqa: E402
+from refdop.experiment.harness import Run, make_sim  # noqa: E402
 
 TARGET = 3.0
 

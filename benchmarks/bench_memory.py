@@ -5,10 +5,10 @@
 1. Peak RSS of `python -m refdop.run nav --seeds N --iterations I` for N = 1, 10, 100
    (DOP, the paper's nav config otherwise), each in a fresh interpreter, for I = 1 (every
    seed finishes at once) and I = 2 (seeds stepped in lockstep, in groups of at most
-   refdop.sweep.LOCKSTEP_BYTES of estimated memory). The reference is the peak of N = 1:
+   refdop.experiment.sweep.LOCKSTEP_BYTES of estimated memory). The reference is the peak of N = 1:
    a sweep's memory must not grow with its finished seeds (it grew by about 33 MB a
    seed when every finished run was kept until its algorithm's last seed).
-2. refdop.memory.estimate against the measured peak RSS (VmHWM) of one run, for configs
+2. refdop.experiment.memory.estimate against the measured peak RSS (VmHWM) of one run, for configs
    where each part dominates in turn (dataset, network, evaluation batch, planner
    evaluation, tree). The reference is the measurement: the ratio must stay within
    [0.5, 2]; "+part" compares what the run adds to the interpreter alone.
@@ -26,14 +26,15 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-SWEEP = ("import sys; from refdop import memory; from refdop.run import main; "
+SWEEP = ("import sys; from refdop.experiment import memory; from refdop.run import main; "
          "rc = main(sys.argv[1:]); print(memory.peak_rss()); sys.exit(rc)")
 
 ONE_RUN = r"""
 import json, sys
 import sims
-from refdop import config as cfg, memory
-from refdop.harness import Run
+from refdop import config as cfg
+from refdop.experiment import memory
+from refdop.experiment.harness import Run
 task, algo, *sets = sys.argv[1:]
 c = cfg.with_overrides(cfg.preset(task), sets)
 sim = sims.make(task, noise=c.noise)
@@ -93,8 +94,8 @@ def main() -> None:
                 print(f"  I={iterations} seeds={n:>4}: peak {peak / MB:7.1f} MB   ratio to "
                       f"seeds={counts[0]} {peak / ref:5.2f}   {per:+6.2f} MB a seed   "
                       f"({secs:5.1f} s)")
-    print("\n2. refdop.memory.estimate vs measured peak RSS of one run (fresh interpreter); "
-          "reference: the measurement")
+    print("\n2. refdop.experiment.memory.estimate vs measured peak RSS of one run (fresh "
+          "interpreter); reference: the measurement")
     for what, task, algo, sets in (CASES[1:2] + CASES[-1:] if args.quick else CASES):
         r = subprocess.run([sys.executable, "-c", ONE_RUN, task, algo, *sets],
                            capture_output=True, text=True)

@@ -68,7 +68,7 @@ def _inputs(shape, B):
 def worker_numpy(quick: bool) -> dict:
     import numpy as np
 
-    from refdop.dataset import Batch
+    from refdop.agent.dataset import Batch
     from refdop.nn import Adam, QNetwork
 
     out = {}
@@ -210,7 +210,7 @@ def main() -> None:
 
     import numpy as np
 
-    from refdop.dataset import Dataset
+    from refdop.agent.dataset import Dataset
 
     with open("/proc/loadavg") as f:
         load = f.read().split()[0]

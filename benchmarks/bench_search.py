@@ -145,8 +145,8 @@ def part_raw(args) -> None:
 
 def part_real(args) -> None:
     from refdop import config as cfg
+    from refdop.agent.policy import EpsilonGreedy, QPolicy
     from refdop.nn import QNetwork
-    from refdop.policy import EpsilonGreedy, QPolicy
     from refdop.search import Search, SearchParams
     from sims.nav import Nav
 
@@ -211,7 +211,7 @@ import time; t0 = time.perf_counter()
 import numpy as np
 from refdop import config as cfg
 from refdop.search import Search, SearchParams
-from refdop.policy import EpsilonGreedy, TreePolicy
+from refdop.agent.policy import EpsilonGreedy, TreePolicy
 from sims.nav import Nav
 t1 = time.perf_counter()
 sim = Nav(); rng = np.random.default_rng(0)

@@ -25,10 +25,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from refdop import config as cfg  # noqa: E402
-from refdop.evaluate import evaluate  # noqa: E402
-from refdop.harness import Run, make_sim  # noqa: E402
-from refdop.planner import FastSearchPlanner  # noqa: E402
-from refdop.policy import QPolicy  # noqa: E402
+from refdop.agent.planner import FastSearchPlanner  # noqa: E402
+from refdop.agent.policy import QPolicy  # noqa: E402
+from refdop.experiment.evaluate import evaluate  # noqa: E402
+from refdop.experiment.harness import Run, make_sim  # noqa: E402
 from refdop.search import SearchParams  # noqa: E402
 from refdop.search.sim_kernels import planning_kernels  # noqa: E402
 

@@ -15,9 +15,9 @@ import argparse
 import numpy as np
 
 from refdop import config as cfg
+from refdop.agent.policy import EpsilonGreedy, QPolicy
 from refdop.nn import QNetwork
 from refdop.nn.checkpoint import load_checkpoint
-from refdop.policy import EpsilonGreedy, QPolicy
 from refdop.search import Search, SearchParams, to_dot
 from sims.nav import Nav
 

@@ -96,7 +96,7 @@ def resolve(args) -> tuple[cfg.Config, list[str]]:
 
 def prepare_out(path: str | None, task: str, algos: list[str]) -> str:
     """The output directory, made if need be. What goes in it is the sweep's business
-    (refdop.outdir): the manifest first, under the lock."""
+    (refdop.storage.outdir): the manifest first, under the lock."""
     if path is None:
         path = os.path.join("runs", f"{task}-{'+'.join(algos)}-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         config, algos = resolve(args)
         out = prepare_out(args.out, args.task, algos)
-        from refdop.sweep import Sweep  # heavy imports only after the input is checked
+        from refdop.experiment.sweep import Sweep  # heavy imports only after the input is checked
 
         Sweep(args.task, algos, config, list(range(args.seed, args.seed + args.seeds)), out,
               quiet=args.quiet).run()

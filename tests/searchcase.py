@@ -10,7 +10,7 @@ import numpy as np
 
 from refdop import algorithms
 from refdop import config as cfg
-from refdop.policy import EpsilonGreedy, TreePolicy
+from refdop.agent.policy import EpsilonGreedy, TreePolicy
 from refdop.search import Search, SearchParams
 from sims.nav import Nav
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from refdop import algorithms
+from refdop.agent.policy import RandomPolicy
 from refdop.algorithms.base import COUNTERS, Algorithm
 from refdop.errors import RefdopError
-from refdop.policy import RandomPolicy
 from refdop.run import main
 
 TINY = ["--seeds", "1", "--iterations", "1", "--quiet", "--set", "T=1", "--set",
@@ -89,7 +89,7 @@ def test_progress_ticks_inside_the_update_and_the_evaluation(algo):
     """A long UPDATE or evaluation must not look hung: the harness's tick runs per Adam
     step (DOP) or pass (Q-CP), per search call, and per evaluation step."""
     from refdop import config as cfg
-    from refdop.harness import Run, make_sim
+    from refdop.experiment.harness import Run, make_sim
 
     c = cfg.with_overrides(cfg.preset("nav"), ["iterations=1", "T=2", "passes=7",
                                                "eval_episodes=2", "eval_horizon=3",

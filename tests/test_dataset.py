@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sims
-from refdop.dataset import Dataset
+from refdop.agent.dataset import Dataset
 from refdop.errors import RefdopError
 from sims.base import to_float_obs
 

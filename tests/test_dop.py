@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from refdop import config as cfg
-from refdop.dop import DOPLearner
-from refdop.harness import run_algorithm, run_dop
+from refdop.algorithms.dop import DOPLearner
+from refdop.experiment.harness import run_algorithm, run_dop
 from refdop.search import Search, SearchParams
 from refdop.seeding import make_streams
 from sims.nav import Nav

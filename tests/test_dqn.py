@@ -16,7 +16,7 @@ from refdop.algorithms.dqn import (
 )
 from refdop.algorithms.replay import ReplayBuffer
 from refdop.errors import RefdopError
-from refdop.harness import run_algorithm
+from refdop.experiment.harness import run_algorithm
 from refdop.seeding import make_streams
 from sims.base import Simulator
 from sims.nav import Nav

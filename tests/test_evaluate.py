@@ -1,14 +1,14 @@
-"""The evaluation protocol (refdop/evaluate.py) and the cached Q policy."""
+"""The evaluation protocol (refdop/experiment/evaluate.py) and the cached Q policy."""
 
 import numpy as np
 import pytest
 
 from refdop import config as cfg
+from refdop.agent.policy import QPolicy, RandomPolicy
 from refdop.errors import RefdopError
-from refdop.evaluate import evaluate, start_states
-from refdop.harness import run_dop
+from refdop.experiment.evaluate import evaluate, start_states
+from refdop.experiment.harness import run_dop
 from refdop.nn import QNetwork
-from refdop.policy import QPolicy, RandomPolicy
 from refdop.search.explored import ImageKeyer
 from refdop.seeding import children, make_streams
 from sims.nav import Nav

@@ -11,8 +11,8 @@ import pytest
 import sims
 from refdop import config as cfg
 from refdop.errors import RefdopError
-from refdop.harness import Run, run_dop
-from refdop.validate import check_seed
+from refdop.experiment.harness import Run, run_dop
+from refdop.experiment.validate import check_seed
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = cfg.with_overrides(cfg.preset("nav"), ["T=1", "iterations=1", "eval_episodes=2"])

@@ -12,9 +12,9 @@ import pytest
 
 import sims
 from refdop import config as cfg
-from refdop import memory
 from refdop.errors import RefdopError
-from refdop.harness import Run
+from refdop.experiment import memory
+from refdop.experiment.harness import Run
 from refdop.run import main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -80,8 +80,9 @@ def test_a_fitting_config_passes():
 MEASURE = r"""
 import json, sys
 import sims
-from refdop import config as cfg, memory
-from refdop.harness import Run
+from refdop import config as cfg
+from refdop.experiment import memory
+from refdop.experiment.harness import Run
 task, algo, *sets = sys.argv[1:]
 c = cfg.with_overrides(cfg.preset(task), sets)
 sim = sims.make(task, noise=c.noise)
@@ -118,7 +119,7 @@ def test_the_estimate_is_within_a_factor_2_of_the_measured_peak_rss(task, algo, 
 
 
 def peak_rss_of_sweep(tmp_path, seeds: int) -> int:
-    code = ("import sys; from refdop import memory; from refdop.run import main; "
+    code = ("import sys; from refdop.experiment import memory; from refdop.run import main; "
             "rc = main(sys.argv[1:]); print(memory.peak_rss()); sys.exit(rc)")
     p = subprocess.run([sys.executable, "-c", code, "nav", "--algo", "vanilla-uct",
                         "--iterations", "1", "--set", "T=2", "--set", "eval_episodes=2",

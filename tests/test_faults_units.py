@@ -12,11 +12,12 @@ import pytest
 
 import sims
 from refdop import config as cfg
-from refdop import outdir, sweep
-from refdop.dataset import Dataset
+from refdop.agent.dataset import Dataset
+from refdop.experiment import sweep
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import q_update
 from refdop.run import main
+from refdop.storage import outdir
 
 
 @pytest.mark.parametrize("threads", [0, 2])

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from refdop import config as cfg
-from refdop.harness import Run, make_sim
+from refdop.experiment.harness import Run, make_sim
 
 SEEDS = range(5)
 

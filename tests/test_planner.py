@@ -13,9 +13,9 @@ from searchcase import params_of
 
 import sims
 from refdop import config as cfg
-from refdop.harness import run_algorithm
-from refdop.planner import FastSearchPlanner, SearchPlanner, root_action
-from refdop.policy import EpsilonGreedy
+from refdop.agent.planner import FastSearchPlanner, SearchPlanner, root_action
+from refdop.agent.policy import EpsilonGreedy
+from refdop.experiment.harness import run_algorithm
 from refdop.search import tree as T
 from refdop.search.sim_kernels import planning_kernels
 from refdop.search.uct import Search
@@ -110,7 +110,7 @@ def test_planner_leaves_training_unchanged_and_is_deterministic(algo):
 
 def test_python_planner_serves_simulators_without_kernels():
     """The image key (no jitted identity) takes the Python search planner."""
-    from refdop.harness import Run
+    from refdop.experiment.harness import Run
 
     c = cfg.with_overrides(TINY, ["key=image"])
     run = Run(Nav(), c, 0, "dop")
@@ -123,7 +123,7 @@ CASE = """
 import numpy as np, sys
 sys.path.insert(0, {here!r})
 from searchcase import params_of
-from refdop.planner import FastSearchPlanner
+from refdop.agent.planner import FastSearchPlanner
 from refdop.search.sim_kernels import planning_kernels
 from sims.nav import Nav
 sim = Nav()

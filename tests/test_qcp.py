@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from refdop import config as cfg
+from refdop.agent.policy import EpsilonGreedy, RandomPolicy
 from refdop.algorithms import qcp
 from refdop.algorithms.base import Keys
-from refdop.harness import run_algorithm
-from refdop.policy import EpsilonGreedy, RandomPolicy
+from refdop.experiment.harness import run_algorithm
 from refdop.search import RULES, Search, SearchParams, Transitions
 from refdop.seeding import make_streams
 from sims.nav import Nav

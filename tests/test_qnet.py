@@ -9,7 +9,7 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from refdop.dataset import Batch, Dataset
+from refdop.agent.dataset import Batch, Dataset
 from refdop.errors import NumericalError, RefdopError
 from refdop.nn import Adam, QNetwork
 from refdop.nn import qnet as qnet_module

@@ -16,7 +16,7 @@ from refdop.algorithms import features as F
 from refdop.algorithms import td_search as td
 from refdop.algorithms.base import Keys
 from refdop.errors import RefdopError
-from refdop.harness import run_algorithm
+from refdop.experiment.harness import run_algorithm
 from refdop.seeding import make_streams
 from sims.base import Simulator
 from sims.nav import Nav
@@ -293,7 +293,7 @@ import json, sys
 sys.path.insert(0, sys.argv[1])
 import test_td_search as t
 from refdop import algorithms
-from refdop.harness import run_algorithm
+from refdop.experiment.harness import run_algorithm
 from sims.nav import Nav
 if "td-search" not in algorithms.names():
     algorithms.register("td-search", "refdop.algorithms.td_search:TDSearch", "TD-search", "k")

@@ -5,7 +5,7 @@ the sweep, the figures, the DOT export and the tests read this registry; adding 
 algorithm is one module (a subclass of `Algorithm`) plus one `register` line here.
 
     name         class                                       paper
-    dop          refdop.dop.DOP                              Algorithm 1
+    dop          refdop.algorithms.dop.DOP                              Algorithm 1
     vanilla-uct  refdop.algorithms.uct.VanillaUCT            Sec. 4, UCT expanding every action
     random-uct   refdop.algorithms.uct.RandomUCT             Sec. 4, one random action per node
     qcp          refdop.algorithms.qcp.QCP                   Riccio et al. 2018, tabular Q
@@ -74,7 +74,7 @@ def colour(name: str, k: int = 0) -> str:
     return REGISTRY[name].colour if name in REGISTRY else f"C{k}"
 
 
-register("dop", "refdop.dop:DOP", "DOP", "#d62728")
+register("dop", "refdop.algorithms.dop:DOP", "DOP", "#d62728")
 register("vanilla-uct", "refdop.algorithms.uct:VanillaUCT", "vanilla-UCT", "#1f77b4")
 register("random-uct", "refdop.algorithms.uct:RandomUCT", "random-UCT", "#2ca02c")
 register("qcp", "refdop.algorithms.qcp:QCP", "Q-CP", "#9467bd")

@@ -1,6 +1,6 @@
 """The interface every algorithm implements, documented here and only here.
 
-refdop.harness drives an algorithm through one run like this:
+refdop.experiment.harness drives an algorithm through one run like this:
 
     algo = Cls(sim, config, streams, keys)      # streams: refdop.seeding.Streams
     for i in 1 .. config.iterations:
@@ -58,7 +58,7 @@ class Algorithm(ABC):
     Attributes:
         checkpoints: whether `checkpoint()` returns a network that the sweep saves.
         tick: the progress callback (see below).
-        dataset: the aggregated data (refdop.dataset.Dataset) where there is one, else None.
+        dataset: the aggregated data (refdop.agent.dataset.Dataset) where there is one, else None.
     """
 
     checkpoints: ClassVar[bool] = False
@@ -88,7 +88,7 @@ class Algorithm(ABC):
         """The greedy policy of the latest iteration: `act(states [K, ...], rng) -> int64 [K]`."""
 
     def planner(self, i: int):
-        """The algorithm acting as a planner at iteration i (refdop.planner), or None when
+        """The algorithm acting as a planner at iteration i (refdop.agent.planner), or None when
         its planner is its policy."""
         return None
 

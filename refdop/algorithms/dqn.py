@@ -52,12 +52,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from refdop.agent.planner import GreedyPlanner
+from refdop.agent.policy import QPolicy
 from refdop.algorithms.base import Algorithm
 from refdop.algorithms.replay import ReplayBuffer
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import check_finite
-from refdop.planner import GreedyPlanner
-from refdop.policy import QPolicy
 from refdop.search.explored import ExploredStates
 from sims.base import to_float_obs
 

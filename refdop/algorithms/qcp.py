@@ -9,13 +9,13 @@ representation adopted in DOP" (Sec. 3.2), and it "change[s] the representation
 adopted in [Q-CP] and approximate[s] the action values using a deep neural network"
 (Sec. 3.1), which leaves Q-CP its "reduced representational power" (Sec. 4.2). So
 Q-CP here is DOP with the representation swapped and nothing else: Algorithm 1's loop
-(refdop.dop.DOP.collect), the same UCT_DOP search code with the admissible rule of
+(refdop.algorithms.dop.DOP.collect), the same UCT_DOP search code with the admissible rule of
 Eq. 2, and Q a table over state keys learned by Q-learning with the paper's
 alpha = 0.15 (config.qcp_alpha). The Q-CP paper itself was not used in full: this is a
 reconstruction from the DOP paper's description, and whatever representation and
 learning schedule Q-CP used are not reproduced.
 
-The learner (the hook refdop.dop.DOP.make_learner):
+The learner (the hook refdop.algorithms.dop.DOP.make_learner):
 
 - Q(s, .) is one row per state key (config.key's identity; rows are added with key_fn
   and read with its read-only twin lookup_fn): a dict key -> row over a float64
@@ -44,8 +44,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from refdop.dop import DOP
-from refdop.policy import RandomPolicy
+from refdop.agent.policy import RandomPolicy
+from refdop.algorithms.dop import DOP
 from refdop.search import Transitions
 from refdop.values import terminal_target
 

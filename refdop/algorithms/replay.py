@@ -6,7 +6,7 @@ Q-learning updates, on samples (or minibatches) of experience (s, a, r, s') ~ U(
 drawn uniformly at random from the pool of stored samples." and "the replay memory
 only stores the last N experience tuples".
 
-So, unlike DOP's D^{0:i} (refdop.dataset, which only grows), D is a ring of N slots:
+So, unlike DOP's D^{0:i} (refdop.agent.dataset, which only grows), D is a ring of N slots:
 transition number t (counting from 0) goes to slot t mod N, overwriting the oldest
 one once the ring is full. A mini-batch is B slot indices drawn uniformly, with
 replacement, from a seeded Generator.
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from refdop.agent.dataset import Batch
 from refdop.checks import positive_int
-from refdop.dataset import Batch
 from refdop.errors import RefdopError
 from sims.base import to_float_obs
 

@@ -31,7 +31,7 @@ reward at the end), we add:
   td_alpha is the fraction of delta that one update corrects, on every task;
 - ties of the greedy choice inside an episode go to a uniformly random maximiser
   (theta starts at 0, where every action ties); the real action and the policy take
-  the lowest index, as refdop.policy.QPolicy does;
+  the lowest index, as refdop.agent.policy.QPolicy does;
 - traces accumulate (e += phi), and only the rows of actions taken in the episode are
   nonzero, so only those rows are decayed and updated.
 
@@ -258,7 +258,7 @@ class LinearQPolicy:
 
 
 class TDSearchPlanner:
-    """TD-search acting as a planner (refdop.planner): at every decision, a TD search of
+    """TD-search acting as a planner (refdop.agent.planner): at every decision, a TD search of
     `episodes` simulated episodes from the decision state on a fresh copy of the learned
     weights, then the greedy action. Draws only from the rng given to `act`; states are
     counted by the simulator's exact key, per decision."""

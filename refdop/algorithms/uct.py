@@ -1,17 +1,17 @@
 """The UCT baselines of Sec. 4: vanilla-UCT and random-UCT.
 
-They run DOP's loop (refdop.dop.DOP.collect) and the same search code with another
+They run DOP's loop (refdop.algorithms.dop.DOP.collect) and the same search code with another
 candidate rule (refdop.search.uct.RULES), and no network: vanilla-UCT expands every
 action of a node, random-UCT one uniformly random action per visit. Their policy is
 the best mean backed-up return in the persistent tree statistics, with a seeded
-random action where a state is unseen (refdop.policy.TreePolicy). They learn
+random action where a state is unseen (refdop.agent.policy.TreePolicy). They learn
 nothing else, so lines 3-4 of Algorithm 1 only count transitions.
 """
 
 from __future__ import annotations
 
-from refdop.dop import DOP
-from refdop.policy import TreePolicy
+from refdop.agent.policy import TreePolicy
+from refdop.algorithms.dop import DOP
 
 
 class TreeLearner:

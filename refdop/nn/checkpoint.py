@@ -28,7 +28,7 @@ import numpy as np
 
 from refdop.errors import RefdopError
 from refdop.nn.qnet import KERNEL, PAD, PARAM_NAMES, QNetwork
-from refdop.outdir import deferred_signals, write_atomic
+from refdop.storage.outdir import deferred_signals, write_atomic
 
 FORMAT = "refdop-qnet"
 FORMAT_VERSION = 1

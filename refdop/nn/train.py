@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from refdop.dataset import Batch, Dataset
+from refdop.agent.dataset import Batch, Dataset
 from refdop.errors import NumericalError, RefdopError
 from refdop.nn.adam import Adam
 from refdop.nn.qnet import QNetwork

@@ -1,7 +1,7 @@
 """Statistical bands for what exact vectors cannot pin: whole runs and the simulators' chance.
 
 `write_bands` runs `algo` on `task` for `seeds` seeds through the public harness
-(refdop.harness.run_algorithm) and writes, per iteration, the mean, standard
+(refdop.experiment.harness.run_algorithm) and writes, per iteration, the mean, standard
 deviation and 95% confidence interval of each metric in METRICS, with every seed's
 values; and, for the simulator, samples and exact probabilities of two chance parts:
 
@@ -30,7 +30,7 @@ import numpy as np
 
 import refdop
 from refdop import config as cfg
-from refdop.harness import make_sim
+from refdop.experiment.harness import make_sim
 from refdop.oracle import stats
 from refdop.oracle.suite import SCHEMA, SCHEMA_VERSION, OracleError
 
@@ -100,7 +100,7 @@ def _noise_pair(sim):
 # --- writing ------------------------------------------------------------------------------------
 def run_metrics(task: str, algo: str, seeds: list[int], config: cfg.Config) -> dict:
     """{metric: float64 [len(seeds), iterations]} of whole runs, through the harness."""
-    from refdop.harness import run_algorithm
+    from refdop.experiment.harness import run_algorithm
 
     sim = make_sim(task, config)
     out = {m: [] for m in METRICS}

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 import sims
-from refdop.dataset import Dataset, minibatch_indices
+from refdop.agent.dataset import Dataset, minibatch_indices
 from refdop.nn import Adam, QNetwork
 from refdop.nn import layers as L
 from refdop.nn.qnet import PAD, PARAM_NAMES, td_targets_from_q

@@ -21,9 +21,9 @@ from __future__ import annotations
 import numpy as np
 
 import sims
+from refdop.agent.policy import EpsilonGreedy
 from refdop.oracle.suite import Case, close, exact
 from refdop.oracle.tape import Player, Recorder
-from refdop.policy import EpsilonGreedy
 from refdop.search import Search, SearchParams
 from refdop.search import tree as T
 

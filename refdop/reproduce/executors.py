@@ -51,8 +51,9 @@ def one_line(exc: BaseException) -> str:
 
 
 #: what the fork server imports once, so that each worker process starts warm
-PRELOAD = ["numpy", "numba", "refdop.reproduce.unit", "refdop.harness", "refdop.dop",
-           "refdop.algorithms.uct", "sims.nav", "sims.fetch", "sims.handover"]
+PRELOAD = ["numpy", "numba", "refdop.reproduce.unit", "refdop.experiment.harness",
+           "refdop.algorithms.dop", "refdop.algorithms.uct", "sims.nav", "sims.fetch",
+           "sims.handover"]
 
 
 def _context():

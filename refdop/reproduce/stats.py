@@ -1,6 +1,6 @@
 """The numbers of one (task, algo) over seeds, read back from results.jsonl.
 
-Metric names (refdop.harness.iteration_metrics); a key missing from older lines, or
+Metric names (refdop.experiment.harness.iteration_metrics); a key missing from older lines, or
 None where it does not apply, reads as NaN, and the fallbacks keep the figures and
 tables meaningful:
 

@@ -13,8 +13,8 @@ manifest.json, written before anything else:
     format          "refdop-reproduce"
     format_version  1
     version         refdop.__version__
-    tasks           {task: refdop.outdir.identity(task, config, sim)}
-    digest          sha256 of the three keys above (refdop.outdir.digest_of)
+    tasks           {task: refdop.storage.outdir.identity(task, config, sim)}
+    digest          sha256 of the three keys above (refdop.storage.outdir.digest_of)
 
 A later sweep may add tasks, algorithms and seeds, but a task whose config or
 simulator differs, or another refdop version, is refused with one line.
@@ -29,9 +29,16 @@ import os
 
 from refdop import __version__
 from refdop.errors import RefdopError
-from refdop.outdir import OutDir, digest_of, first_difference, identity, io_error, write_atomic
 from refdop.reproduce.grid import Grid, Unit
-from refdop.results import ResultsFile, parse_line
+from refdop.storage.outdir import (
+    OutDir,
+    digest_of,
+    first_difference,
+    identity,
+    io_error,
+    write_atomic,
+)
+from refdop.storage.results import ResultsFile, parse_line
 
 FORMAT = "refdop-reproduce"
 FORMAT_VERSION = 1
@@ -50,7 +57,7 @@ def task_identity(task: str, config: dict) -> dict:
 @functools.lru_cache(maxsize=16)  # building a simulator (fetch's) takes a while
 def _task_identity(task: str, config_json: str) -> str:
     from refdop import config as cfg
-    from refdop.harness import make_sim
+    from refdop.experiment.harness import make_sim
 
     config = json.loads(config_json)
     sim = make_sim(task, cfg.from_dict(config))
@@ -134,7 +141,7 @@ class Store:
 
     # --- runs -----------------------------------------------------------------------------
     def load(self) -> dict:
-        """Stored lines by (task, algo, seed) and iteration (refdop.results.ResultsFile)."""
+        """Stored lines by (task, algo, seed) and iteration (refdop.storage.results.ResultsFile)."""
         return self.results.load()
 
     @property

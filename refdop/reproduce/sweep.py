@@ -27,7 +27,7 @@ from refdop.reproduce.stats import Series, series
 from refdop.reproduce.store import Store
 from refdop.reproduce.unit import run_unit
 
-TEMP = re.compile(r"^.+\.tmp\d+$")  # what refdop.outdir.write_atomic leaves when killed
+TEMP = re.compile(r"^.+\.tmp\d+$")  # what refdop.storage.outdir.write_atomic leaves when killed
 
 
 class Reproduction:

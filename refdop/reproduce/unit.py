@@ -22,7 +22,7 @@ from refdop.reproduce.grid import Unit
 class UnitResult:
     """What one finished unit sends back to the client.
 
-    lines: the run's results.jsonl lines (refdop.results.record_line), iteration order.
+    lines: the run's results.jsonl lines (refdop.storage.results.record_line), iteration order.
     checkpoint: the .npz bytes of the trained network, or None when the algorithm has none.
     seconds, cpu_seconds: the unit's wall and CPU time in its worker (the CPU time is
     what the unit costs where other processes share the cores); worker: 'host:pid'.
@@ -59,8 +59,8 @@ def _checkpoint_bytes(run, unit: Unit) -> bytes | None:
 def run_unit(unit: Unit) -> UnitResult:
     """Run `unit` to its last iteration and return its lines and checkpoint."""
     from refdop import config as cfg
-    from refdop.harness import Run, make_sim
-    from refdop.results import record_line
+    from refdop.experiment.harness import Run, make_sim
+    from refdop.storage.results import record_line
 
     t0, c0 = time.perf_counter(), time.process_time()
     config = cfg.from_dict(unit.config)

@@ -163,7 +163,7 @@ def write(path: str, grid: Grid, runs_by_task: dict[str, dict[str, Series]],
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
     text = "\n".join(lines)
-    from refdop.outdir import write_atomic
+    from refdop.storage.outdir import write_atomic
 
     write_atomic(path, text.encode("utf-8"))
 

@@ -358,7 +358,7 @@ def plan_decisions(
 
 @njit(cache=True)
 def _root_action(eta, value_sum, mode):
-    """refdop.planner.root_action on one root: best mean return (mode 0) or most visits
+    """refdop.agent.planner.root_action on one root: best mean return (mode 0) or most visits
     (mode 1, ties by mean return), lowest index on ties; -1 when no edge was visited."""
     best, best_eta, out = -np.inf, -1, -1
     for a in range(eta.shape[0]):

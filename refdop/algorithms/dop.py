@@ -11,7 +11,7 @@
     4)  pi^i(s) <- argmax_a Q_theta(s, a)
 
 `DOP.collect` is lines 1-3, `DOP.update` the UPDATE and `DOP.end_iteration` line 4;
-refdop.harness runs them, times them and evaluates the result. Our readings
+refdop.experiment.harness runs them, times them and evaluates the result. Our readings
 (PAPER_NOTES.md, "Ambiguities"): pi^0 is uniform random; UPDATE runs once per
 iteration, as the text's step 3 says (Alg. 1 puts it in the t loop; `update='step'`
 does that); a trajectory that reaches a terminal state restarts from a fresh
@@ -24,12 +24,12 @@ candidate rule or another learner.
 from __future__ import annotations
 
 from refdop import config as cfg
+from refdop.agent.dataset import Dataset
+from refdop.agent.planner import FastSearchPlanner, SearchPlanner
+from refdop.agent.policy import CachedObserver, EpsilonGreedy, QPolicy, RandomPolicy
 from refdop.algorithms.base import Algorithm, state_keys
-from refdop.dataset import Dataset
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import q_update
-from refdop.planner import FastSearchPlanner, SearchPlanner
-from refdop.policy import CachedObserver, EpsilonGreedy, QPolicy, RandomPolicy
 from refdop.search import Search, SearchParams, Transitions
 from refdop.search.sim_kernels import planning_kernels
 
@@ -166,7 +166,7 @@ class DOP(Algorithm):
 
     def planner(self, i):
         """UCT_DOP from every decision state with Q_theta of iteration i and lambda_i, a fresh
-        tree and config.eval_descents descents (refdop.planner.SearchPlanner)."""
+        tree and config.eval_descents descents (refdop.agent.planner.SearchPlanner)."""
         c = self.config
         q_fn, greedy = self.learner.planning_copy()
         params = SearchParams.from_config(c, descents=c.eval_descents)

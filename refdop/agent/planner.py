@@ -8,7 +8,7 @@ A planner is a policy whose every decision may run a search of its own:
     planner.sim_calls      simulator steps its searches took, summed over decisions
 
 The harness evaluates it on the same fixed episodes as the greedy policy
-(refdop.evaluate) and records explored states and simulator calls per decision.
+(refdop.experiment.evaluate) and records explored states and simulator calls per decision.
 A planner never touches the training run: it builds its own searches, and draws
 only from the rng it is given, which comes from the evaluation stream.
 """

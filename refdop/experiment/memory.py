@@ -46,9 +46,9 @@ BASE = 200 * 2**20  # bytes: python + numpy + numba (kernels loaded) + pillow + 
 KEY_BYTES = 100     # one int in a Python set, with its share of the hash table
 ROW_BYTES = 200     # a cached Q row: ndarray view and two dict entries, besides 8 A
 EPISODE_BYTES = 350  # an evaluation episode, besides its states: keys, actions, rewards, JSON
-MISS_BUFFER = 4096  # refdop.planner.FastSearchPlanner's: Q rows computed at once
+MISS_BUFFER = 4096  # refdop.agent.planner.FastSearchPlanner's: Q rows computed at once
 TREE_CAPACITY = 4096  # refdop.search.uct.Search's first capacity, doubled when full
-DATASET_CAPACITY = 256  # refdop.dataset.Dataset's
+DATASET_CAPACITY = 256  # refdop.agent.dataset.Dataset's
 PARAM_COPIES = 7
 #: integer keys tried, in this order, when looking for the one to lower
 KEYS = ("T", "descents", "iterations", "H", "eval_episodes", "conv_filters", "hidden",
@@ -168,7 +168,7 @@ def evaluation_bytes(c, obs: int, S: int, A: int, space: float, learns: bool) ->
 def q_cache_bytes(c, A: int, space: float) -> int:
     """The Q rows two QPolicy objects cache: the states one iteration's searches,
     roll-outs and evaluation ask about, at most QPolicy.MAX_CACHED each."""
-    from refdop.policy import QPolicy
+    from refdop.agent.policy import QPolicy
 
     seen = (c.T * c.descents * c.H * (1 + c.M * c.rollout_cap)
             + c.eval_episodes * c.eval_horizon + planned_states(c, A))
@@ -214,7 +214,7 @@ def planner_bytes(c, obs: int, A: int, space: float, learns: bool) -> int:
     total = uniforms + int(states * (8 * A + 16))
     if learns:
         try:
-            from refdop.policy import CachedObserver
+            from refdop.agent.policy import CachedObserver
             kept = CachedObserver.MAX_CACHED
         except ImportError:
             kept = 0

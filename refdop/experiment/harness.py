@@ -20,12 +20,12 @@ from typing import Any
 
 from refdop import algorithms
 from refdop import config as cfg
+from refdop.agent.policy import RandomPolicy
 from refdop.algorithms.base import Algorithm, state_keys
 from refdop.errors import RefdopError
-from refdop.evaluate import evaluate
-from refdop.policy import RandomPolicy
+from refdop.experiment.evaluate import evaluate
+from refdop.experiment.validate import check_run
 from refdop.seeding import make_streams
-from refdop.validate import check_run
 
 
 @dataclass
@@ -99,7 +99,8 @@ class Run:
                 have = sim.obs_shape[-1]
             if have != want:
                 raise RefdopError(f"the simulator's {name} {have!r} differs from the config's "
-                                  f"{want!r}; build it with refdop.harness.make_sim(task, config)")
+                                  f"{want!r}; build it with "
+                                  "refdop.experiment.harness.make_sim(task, config)")
         self.sim, self.config, self.seed, self.algo = sim, config, seed, algo
         self.streams = make_streams(seed)
         self.algorithm: Algorithm = spec.cls(sim, config, self.streams, state_keys(sim, config))

@@ -22,7 +22,7 @@ so that checkpoints and figures never overwrite another sweep's. (A manifest wit
 nothing else beside it, left by a sweep refused before its first result, e.g. for
 its memory, is replaced.) A directory
 without a manifest is adopted only when nothing but a results.jsonl of the same
-sweep is in it (refdop.results checks every line).
+sweep is in it (refdop.storage.results checks every line).
 
 Every OSError of a write becomes one RefdopError line that names the file and the
 fault (`io_error`): a full disk, a directory where a file should be, a read-only

@@ -6,7 +6,7 @@ metrics); wall times live in `timing` only, so comparing runs is a matter of
 dropping one key. Lines are written with sorted keys.
 
 `digest` is the sha256 of the line's deterministic content (every key but `timing`
-and `digest`, as canonical JSON: refdop.outdir.digest_of), so that a line edited
+and `digest`, as canonical JSON: refdop.storage.outdir.digest_of), so that a line edited
 after it was written is caught on resume, naming file:line. Two runs with one seed
 and config write the same digests.
 
@@ -26,7 +26,7 @@ from typing import Any
 
 from refdop import __version__
 from refdop.errors import RefdopError
-from refdop.outdir import deferred_signals, digest_of, first_difference, io_error
+from refdop.storage.outdir import deferred_signals, digest_of, first_difference, io_error
 
 REQUIRED = {"task": str, "algo": str, "seed": int, "iteration": int, "metrics": dict,
             "timing": dict, "config": dict, "version": str, "digest": str}
@@ -106,7 +106,7 @@ class ResultsFile:
              ) -> dict[tuple[str, str, int], dict[int, Stored]]:
         """Stored lines by (task, algo, seed) and iteration. Raises on a corrupt file.
 
-        expect: a sweep identity (refdop.outdir.identity); every line must have its
+        expect: a sweep identity (refdop.storage.outdir.identity); every line must have its
         task, config and version. keep: what to keep of each line's metrics (None: all),
         so that a long file does not fill the memory.
 

@@ -4,9 +4,9 @@ Seeds of one algorithm run in lockstep (iteration 1 of every seed, then iteratio
 2, ...), so that the table can print the mean and std over seeds after each
 iteration. Every record is appended to results.jsonl as soon as it exists.
 
-The output directory holds this sweep only (refdop.outdir): its manifest is written
+The output directory holds this sweep only (refdop.storage.outdir): its manifest is written
 first, and another task or config is refused. Before any run starts, the memory the
-runs need is estimated (refdop.memory): a config that does not fit even one run at
+runs need is estimated (refdop.experiment.memory): a config that does not fit even one run at
 a time is refused in one line, and seeds run in lockstep groups of at most
 LOCKSTEP_BYTES of estimated memory, and of what is available (all of them, for the
 paper's sizes; with more than one group, the table is printed at the end). A run is
@@ -27,12 +27,13 @@ import time
 
 from tqdm import tqdm
 
-from refdop import algorithms, memory, report
+from refdop import algorithms
 from refdop import config as cfg
 from refdop.errors import RefdopError
-from refdop.harness import Run, make_sim, save_checkpoint
-from refdop.outdir import MANIFEST, OutDir, identity, io_error
-from refdop.results import ResultsFile, record_line
+from refdop.experiment import memory, report
+from refdop.experiment.harness import Run, make_sim, save_checkpoint
+from refdop.storage.outdir import MANIFEST, OutDir, identity, io_error
+from refdop.storage.results import ResultsFile, record_line
 
 #: estimated memory that seeds stepped in lockstep may take together (512 MiB: the paper's
 #: 10 nav seeds of DOP fit, so their table is printed as they go)
@@ -238,7 +239,7 @@ class Sweep:
         self._say(self.summary())
 
     def figure(self) -> str:
-        from refdop.figure import make_figure
+        from refdop.experiment.figure import make_figure
 
         path = self.dir.file(FIGURE)
         by_algo = {a: [self.metrics[a][s] for s in self.seeds if self.metrics[a].get(s)]

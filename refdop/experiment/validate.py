@@ -1,6 +1,8 @@
 """The Python API's checks at the door: `seed`, `sim` and `config`, each one line of error.
 
-    check_run(sim, config, seed, algo) -> seed as an int   (refdop.harness.Run calls it first)
+    check_run(sim, config, seed, algo) -> seed as an int
+
+(refdop.experiment.harness.Run calls it first.)
 
 The CLI parses and checks its own arguments (refdop.run); these checks are for callers
 of the library (run_dop, run_algorithm, harness.Run), where a wrong type would
@@ -33,7 +35,9 @@ def check_seed(seed, name: str = "seed") -> int:
 
 def check_sim(sim):
     """sim, when it is a sims.base.Simulator (e.g. sims.make('nav'))."""
-    from sims.base import Simulator  # imported here: refdop.validate stays cheap to import
+    from sims.base import (
+        Simulator,  # imported here: refdop.experiment.validate stays cheap to import
+    )
 
     if not isinstance(sim, Simulator):
         raise RefdopError(f"sim must be a sims.base.Simulator (e.g. sims.make('nav')), "
@@ -53,8 +57,9 @@ def check_config(config):
 
 def check_run(sim, config, seed, algo: str = "dop") -> int:
     """Check one run's arguments in the order a reader sees them, then refuse a config
-    whose estimated memory does not fit (refdop.memory); returns the seed as an int."""
-    from refdop import algorithms, memory
+    whose estimated memory does not fit (refdop.experiment.memory); returns the seed as an int."""
+    from refdop import algorithms
+    from refdop.experiment import memory
 
     check_sim(sim)
     check_config(config)
