@@ -63,6 +63,17 @@ class Simulator(ABC):
     def is_terminal(self, state: np.ndarray) -> bool:
         """True when `state` ends the episode (the task is solved)."""
 
+    # --- the state space ------------------------------------------------------------------
+    def all_states(self) -> np.ndarray | None:
+        """Every state the simulator can be in, int64 [n, *state_shape] (the exact solver
+        enumerates them), or None when the state space is too large to enumerate."""
+        return None
+
+    def start_states(self) -> np.ndarray | None:
+        """The support of Delta, int64 [n, *state_shape]: `reset` draws one of these rows
+        uniformly. None when it is too large to enumerate."""
+        return None
+
     # --- identity -------------------------------------------------------------------------
     @abstractmethod
     def key(self, state: np.ndarray) -> int:

@@ -220,6 +220,17 @@ class Fetch(Simulator):
         starts = self._start_poses()
         return starts[rng.integers(len(starts))].copy()
 
+    def all_states(self) -> np.ndarray:
+        """Every valid lattice pose, the goal included: int64 [n, 5] in lexicographic order
+        (n = 150,192 with the default scene)."""
+        idx = np.argwhere(self.valid)
+        return np.concatenate([np.repeat(idx, DIMS[4], 0),
+                               np.tile(np.arange(DIMS[4]), len(idx))[:, None]], 1).astype(np.int64)
+
+    def start_states(self) -> np.ndarray:
+        """The support of Delta (`start_poses`)."""
+        return self.start_poses()
+
     def start_poses(self) -> np.ndarray:
         """The support of Delta, int64 [n, 5]: every valid, non-terminal lattice pose
         (`reset` draws one row uniformly)."""
@@ -227,10 +238,8 @@ class Fetch(Simulator):
 
     def _start_poses(self) -> np.ndarray:
         if not hasattr(self, "_starts"):
-            idx = np.argwhere(self.valid)  # [n, 4]: every yaw is valid with these
-            full = np.concatenate([np.repeat(idx, DIMS[4], 0),
-                                   np.tile(np.arange(DIMS[4]), len(idx))[:, None]], 1)
-            self._starts = full[~np.all(full == self.goal, axis=1)].astype(np.int64)
+            full = self.all_states()  # every yaw is valid with a valid (x, y, z, pitch)
+            self._starts = full[~np.all(full == self.goal, axis=1)]
         return self._starts
 
     def step(self, state, action, rng):

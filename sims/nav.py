@@ -231,6 +231,20 @@ class Nav(Simulator):
             if not np.array_equal(p, self.targets):
                 return np.concatenate([p, self.targets])
 
+    def all_states(self) -> np.ndarray:
+        """Every placement of the robots on three distinct squares with this simulator's
+        targets, the solved one included: int64 [3360, 6], in lexicographic order of
+        (p0, p1, p2)."""
+        p = np.array([(a, b, c) for a in range(16) for b in range(16) for c in range(16)
+                      if len({a, b, c}) == 3], np.int64)
+        return np.concatenate([p, np.broadcast_to(self.targets, p.shape)], axis=1)
+
+    def start_states(self) -> np.ndarray:
+        """The support of Delta: `all_states` without the solved placement, int64 [3359, 6]
+        (`reset` draws uniformly among them)."""
+        s = self.all_states()
+        return s[~np.all(s[:, :N_ROBOTS] == self.targets, axis=1)]
+
     def step(self, state, action, rng):
         s, r, t = self.step_batch(state[None], np.array([action], np.int64), rng)
         return s[0], float(r[0]), bool(t[0])
