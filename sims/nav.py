@@ -20,10 +20,12 @@ The joint action index is `a = m0 + 5 * m1 + 25 * m2` (robot 0 is the fastest
 digit), so robot j's move is `(a // 5**j) % 5`. `action_names[a]` is e.g.
 `"up/noop/left"` for robots 0/1/2.
 
-Collision rules, applied to the proposed squares until none applies:
-a move off the grid stays; two robots proposing one square both stay (a robot
-that stays keeps its square, so whoever moves onto it stays too); two robots
-that would swap both stay. Staying never creates a new conflict that cannot
+Collision rules: a move off the grid stays. Then, in rounds, every robot in a
+conflict goes back to its square, all at once: robots proposing one square
+(two or three of them) all stay, and two robots that would swap both stay. A
+robot that stays keeps its square, so a robot proposing that square is in a
+conflict in the next round and stays too; rounds repeat until no conflict is
+left. No robot index has priority. Staying never creates a conflict that cannot
 be resolved, because the current squares are distinct.
 
 Noise (Sec. 4.1): with probability `noise` (0.05) the joint action is replaced
@@ -113,22 +115,30 @@ def _moved(cell, m):
 
 @njit(cache=True)
 def _resolve(p, d):
-    """Revert proposals d (in place) until no two robots share or swap squares."""
+    """Revert proposals d (in place) until no two robots share or swap squares.
+
+    Each round finds every robot in a conflict (it proposes a square another robot
+    proposes, or it would swap squares with another robot) and reverts all of them at
+    once, so no robot index has priority; a robot that reverts keeps its square, which
+    may put a new conflict on a robot moving onto it, so rounds repeat until none is
+    left (at most n rounds: every round reverts at least one robot for good).
+    """
     n = p.shape[0]
-    changed = True
-    while changed:
-        changed = False
+    while True:
+        conflict = 0  # bit i: robot i is in a conflict this round
         for i in range(n):
             for j in range(i + 1, n):
                 share = d[i] == d[j]
                 swap = d[i] == p[j] and d[j] == p[i]
                 if share or swap:
-                    if d[i] != p[i]:
-                        d[i] = p[i]
-                        changed = True
-                    if d[j] != p[j]:
-                        d[j] = p[j]
-                        changed = True
+                    conflict |= (1 << i) | (1 << j)
+        moved_back = False
+        for i in range(n):
+            if conflict >> i & 1 and d[i] != p[i]:
+                d[i] = p[i]
+                moved_back = True
+        if not moved_back:
+            return
 
 
 @njit(cache=True)
