@@ -16,16 +16,36 @@ from typing import Any
 from refdop.errors import RefdopError
 
 
-def _f(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
-       lo_open: bool = False, hi_open: bool = False, choices: tuple[str, ...] = ()) -> Any:
-    """A config field: its default, one-line doc and allowed range (kept in metadata)."""
+def param(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
+          lo_open: bool = False, hi_open: bool = False, choices: tuple[str, ...] = ()) -> Any:
+    """A config field: its default, one-line doc and allowed range (kept in metadata).
+
+    Config and every algorithm's own parameters dataclass (refdop.algorithms) declare
+    their fields with it, and `Validated` checks them all the same way."""
     meta = dict(doc=doc, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices)
     return field(default=default, metadata=meta)
 
 
+_f = param
+
+
 @dataclass(frozen=True)
-class Config:
-    """DOP's meta-parameters. Paper values first (Sec. 4.1), then what the paper leaves open."""
+class Validated:
+    """Base of every frozen parameters dataclass: each field is checked against the range
+    its `param` declares, and a bad value raises one RefdopError line naming it."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _check(f, getattr(self, f.name))
+
+
+@dataclass(frozen=True)
+class Config(Validated):
+    """DOP's meta-parameters. Paper values first (Sec. 4.1), then what the paper leaves open.
+
+    The baselines' own parameters (DQN's replay size, TD-search's step size, Q-CP's
+    learning rate, ...) are not here: each algorithm declares them in a dataclass of its
+    own, which its registry entry names (refdop.algorithms.AlgoSpec.params)."""
 
     # --- the paper's meta-parameters (Sec. 4.1) --------------------------------------------
     H: int = _f(4, "UCT horizon: executed depth of each search call (Sec. 4.1)", lo=1)
@@ -95,38 +115,8 @@ class Config:
     eval_root: str = _f("mean", "planner's action at the root: best 'mean' backed-up return, "
                         "or most 'visits'", choices=("mean", "visits"))
 
-    # --- baselines: DQN (Mnih et al. 2015) ------------------------------------------------
-    dqn_replay: int = _f(10000, "DQN replay-buffer capacity, in transitions", lo=1)
-    dqn_target_sync: int = _f(100, "DQN Adam steps between target-network syncs", lo=1)
-    dqn_eps_start: float = _f(1.0, "DQN epsilon-greedy: epsilon at the first transition",
-                              lo=0.0, hi=1.0)
-    dqn_eps_end: float = _f(0.1, "DQN epsilon-greedy: final epsilon", lo=0.0, hi=1.0)
-    dqn_eps_decay: int = _f(2000, "DQN transitions over which epsilon falls linearly", lo=1)
-    dqn_train_every: int = _f(4, "DQN transitions per Adam step (Mnih et al.'s update "
-                              "frequency, 4)", lo=1)
-    dqn_budget: int = _f(0, "DQN transitions per iteration; 0 matches DOP's simulator calls "
-                         "per iteration (refdop.algorithms.dqn.matched_budget)", lo=0)
-    dqn_loss: str = _f("l2", "DQN loss: 'l2' (DOP's Eq. 1) or 'huber' (Mnih et al.)",
-                       choices=("l2", "huber"))
-
-    # --- baselines: TD-search (Silver, Sutton & Mueller 2012) -----------------------------
-    td_alpha: float = _f(1.0, "TD-search step size of linear Sarsa(lambda), divided by the "
-                         "number of active features |phi(s)| (chosen on held-out seeds, "
-                         "PAPER_NOTES.md)", lo=0.0, lo_open=True)
-    td_lambda: float = _f(0.8, "TD-search eligibility-trace decay lambda", lo=0.0, hi=1.0)
-    td_eps: float = _f(0.1, "TD-search epsilon-greedy exploration", lo=0.0, hi=1.0)
-    td_episodes: int = _f(0, "TD-search simulated episodes per real step; 0 matches DOP's "
-                          "search budget: ceil(descents H (1 + M rollout_cap) / (H + "
-                          "rollout_cap)) (PAPER_NOTES.md)", lo=0)
-
-    # --- baselines: Q-CP (Riccio et al. 2018) ----------------------------------------------
-    qcp_alpha: float = _f(0.15, "Q-CP tabular Q-learning rate (the paper's alpha)", lo=0.0,
-                          lo_open=True, hi=1.0)
-    qcp_q0: float = _f(0.0, "Q-CP: Q of a (state, action) never updated", lo=-1e6, hi=1e6)
-
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            _check(f, getattr(self, f.name))
+        super().__post_init__()
         if self.lambda_max < self.lambda0:
             raise RefdopError(f"lambda_max must be >= lambda0 = {self.lambda0:g}, "
                               f"got {self.lambda_max!r}")
@@ -200,8 +190,9 @@ def preset(task: str) -> Config:
     return Config(**PRESETS[task])
 
 
-def field_names() -> list[str]:
-    return [f.name for f in dataclasses.fields(Config)]
+def field_names(cls: type = Config) -> list[str]:
+    """The keys of Config, or of another parameters dataclass."""
+    return [f.name for f in dataclasses.fields(cls)]
 
 
 def _parse_value(f: dataclasses.Field, text: str) -> Any:
@@ -222,32 +213,39 @@ def _parse_value(f: dataclasses.Field, text: str) -> Any:
         raise bad from None
 
 
-def with_overrides(config: Config, assignments: list[str]) -> Config:
-    """Apply `key=value` strings (from `--set`), type-checked and validated."""
-    fields = {f.name: f for f in dataclasses.fields(Config)}
+def split_assignment(a: str) -> tuple[str, str]:
+    """`key=value` -> (key, value text), or one error line."""
+    name, sep, text = a.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise RefdopError(f"--set expects key=value, got {a!r}")
+    return name, text.strip()
+
+
+def with_overrides(obj, assignments: list[str]):
+    """Apply `key=value` strings (from `--set`) to Config or another parameters dataclass,
+    type-checked and validated."""
+    fields = {f.name: f for f in dataclasses.fields(obj)}
     changes: dict[str, Any] = {}
     for a in assignments:
-        name, sep, text = a.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise RefdopError(f"--set expects key=value, got {a!r}")
+        name, text = split_assignment(a)
         if name not in fields:
             raise RefdopError(f"unknown config key {name!r}; known keys: {', '.join(fields)}")
-        changes[name] = _parse_value(fields[name], text.strip())
-    return dataclasses.replace(config, **changes)
+        changes[name] = _parse_value(fields[name], text)
+    return dataclasses.replace(obj, **changes)
 
 
-def from_dict(d: dict[str, Any]) -> Config:
-    """Rebuild a Config from `to_dict` output (checkpoints, results files), validated."""
-    known = set(field_names())
+def from_dict(d: dict[str, Any], cls: type = Config):
+    """Rebuild a Config (or another parameters dataclass) from `to_dict` output, validated."""
+    known = set(field_names(cls))
     unknown = sorted(set(d) - known)
     if unknown:
         raise RefdopError(f"unknown config key {unknown[0]!r} in stored config")
-    return Config(**d)
+    return cls(**d)
 
 
-def to_dict(config: Config) -> dict[str, Any]:
-    return dataclasses.asdict(config)
+def to_dict(obj) -> dict[str, Any]:
+    return dataclasses.asdict(obj)
 
 
 def lambda_schedule(config: Config, i: int) -> float:
@@ -260,10 +258,10 @@ def lambda_schedule(config: Config, i: int) -> float:
     return min(config.lambda0 + config.lambda_step * (i - 1), config.lambda_max)
 
 
-def help_table() -> str:
-    """Every config key with its default, range and doc, for `--help`."""
+def help_table(cls: type = Config) -> str:
+    """Every key of Config (or another parameters dataclass) with its default, range and
+    doc, for `--help`."""
     rows = []
-    for f in dataclasses.fields(Config):
-        default = Config.__dataclass_fields__[f.name].default
-        rows.append(f"  {f.name:<16} {default!s:<10} {f.metadata['doc']} ({_describe(f)})")
+    for f in dataclasses.fields(cls):
+        rows.append(f"  {f.name:<16} {f.default!s:<10} {f.metadata['doc']} ({_describe(f)})")
     return "\n".join(rows)

@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=f"tasks: {', '.join(TASKS)}\nalgorithms: {', '.join(algorithms.names())}\n\n"
                "config keys (--set key=value; defaults are the paper's, Sec. 4.1; "
                "per-task presets: " + "; ".join(f"{t}: {v}" for t, v in cfg.PRESETS.items())
-               + "):\n" + cfg.help_table())
+               + "):\n" + cfg.help_table() + _params_help())
     p.add_argument("task", help=f"one of {', '.join(TASKS)}")
     p.add_argument("--algo", default="dop",
                    help="comma-separated algorithms, e.g. vanilla-uct,random-uct,dop "
@@ -75,23 +75,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def resolve(args) -> tuple[cfg.Config, list[str]]:
-    """The validated config and algorithm list of the parsed arguments."""
+def _params_help() -> str:
+    """The algorithms' own keys, one block per algorithm that has any."""
+    out = []
+    for name in algorithms.names():
+        t = algorithms.get(name).params_type
+        if t is not None:
+            out.append(f"\n\n{algorithms.label(name)}'s own keys:\n" + cfg.help_table(t))
+    return "".join(out)
+
+
+def resolve(args) -> tuple[cfg.Config, list[str], dict]:
+    """The validated config, algorithm list and each algorithm's own parameters of the
+    parsed arguments."""
     if args.task not in TASKS:
         raise RefdopError(f"unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
-    config = cfg.with_overrides(cfg.preset(args.task), args.set)
-    if args.iterations is not None:
-        config = cfg.with_overrides(config, [f"iterations={args.iterations}"])
     algos = [a.strip() for a in args.algo.split(",") if a.strip()]
     for a in algos:
         algorithms.get(a)  # one error line naming the known algorithms
     if not algos or len(set(algos)) != len(algos):
         raise RefdopError(f"--algo must list distinct algorithms, got {args.algo!r}")
+    core, own = algorithms.split_sets(args.set, algos)
+    config = cfg.with_overrides(cfg.preset(args.task), core)
+    if args.iterations is not None:
+        config = cfg.with_overrides(config, [f"iterations={args.iterations}"])
+    params = {a: algorithms.get(a).make_params(own[a]) for a in algos}
     if args.seeds < 1:
         raise RefdopError(f"--seeds must be an integer >= 1, got {args.seeds}")
     if args.seed < 0:
         raise RefdopError(f"--seed must be an integer >= 0, got {args.seed}")
-    return config, algos
+    return config, algos, params
 
 
 def prepare_out(path: str | None, task: str, algos: list[str]) -> str:
@@ -142,12 +155,12 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = build_parser().parse_args(argv)
-        config, algos = resolve(args)
+        config, algos, params = resolve(args)
         out = prepare_out(args.out, args.task, algos)
         from refdop.experiment.sweep import Sweep  # heavy imports only after the input is checked
 
         Sweep(args.task, algos, config, list(range(args.seed, args.seed + args.seeds)), out,
-              quiet=args.quiet).run()
+              quiet=args.quiet, params=params).run()
     except RefdopError as e:
         return _fail(e)
     except KeyboardInterrupt as e:

@@ -31,11 +31,11 @@ def params_of(**overrides) -> SearchParams:
 
 def rule_of(algo: str) -> str:
     """The candidate rule of a registered search-based algorithm."""
-    return algorithms.get(algo).cls.rule
+    return algorithms.get(algo).rule
 
 
 #: every registered algorithm that plans with the UCT_DOP search
-SEARCH_ALGOS = [n for n in algorithms.names() if getattr(algorithms.get(n).cls, "rule", None)]
+SEARCH_ALGOS = [n for n in algorithms.names() if algorithms.get(n).rule]
 
 
 def run_case(variant, seed=0, calls=6, params=None, noise=0.05):

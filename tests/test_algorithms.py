@@ -59,7 +59,8 @@ class Toy(Algorithm):
 
 def test_a_toy_algorithm_joins_with_one_register_line(tmp_path, capsys):
     sys.modules[__name__].Toy = Toy
-    algorithms.register("toy", f"{__name__}:Toy", "Toy", "#000000")
+    algorithms.register(algorithms.AlgoSpec("toy", "Toy", "#000000",
+                                            algorithm=f"{__name__}:Toy"))
     try:
         assert main(["nav", "--algo", "toy,dop", "--out", str(tmp_path), *TINY]) == 0
         assert main(["nav", "--algo", "toy", "--out",
@@ -75,12 +76,15 @@ def test_a_toy_algorithm_joins_with_one_register_line(tmp_path, capsys):
 
 
 def test_registry_refuses_a_class_that_is_not_an_algorithm():
-    algorithms.register("not-one", "numpy:ndarray", "x", "#000000")
+    algorithms.register(algorithms.AlgoSpec("not-one", "x", "#000000",
+                                            algorithm="numpy:ndarray"))
     try:
         with pytest.raises(ValueError, match="not an Algorithm"):
-            _ = algorithms.get("not-one").cls
+            algorithms.get("not-one").build(None, None, None, None, None)
     finally:
         algorithms.unregister("not-one")
+    with pytest.raises(ValueError, match="either a rule and a learner"):
+        algorithms.AlgoSpec("half", "x", "#000000", rule="all")
     assert np.all([isinstance(algorithms.get(n).colour, str) for n in algorithms.names()])
 
 

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from refdop import algorithms
 from refdop import config as cfg
 from refdop.errors import RefdopError
 from refdop.seeding import STREAMS, make_streams
@@ -36,15 +37,23 @@ BAD = {
     "terminal": "zero", "pi0": "expert", "beta1": 1.0, "beta2": -0.5, "adam_eps": 0.0,
     "grad_clip": -1.0, "conv_filters": 0, "hidden": 0, "key": "hash", "xi": 0.0,
     "eval_episodes": 0, "eval_horizon": 0, "eval_planner": "yes", "eval_descents": 0,
-    "eval_root": "best", "dqn_replay": 0, "dqn_target_sync": 0, "dqn_eps_start": 1.5,
-    "dqn_eps_end": -0.1, "dqn_eps_decay": 0, "dqn_train_every": 0, "dqn_budget": -1,
-    "dqn_loss": "l1", "td_alpha": 0.0, "td_lambda": 1.5, "td_eps": -0.5, "td_episodes": -1,
-    "qcp_alpha": 0.0, "qcp_q0": float("inf"), "nav_reward": "square", "obs_size": -1,
+    "eval_root": "best", "nav_reward": "square", "obs_size": -1,
 }
+#: a bad value of every algorithm's own parameter, by the algorithm that owns it
+BAD_PARAMS = {
+    "dqn": {"dqn_replay": 0, "dqn_target_sync": 0, "dqn_eps_start": 1.5, "dqn_eps_end": -0.1,
+            "dqn_eps_decay": 0, "dqn_train_every": 0, "dqn_budget": -1, "dqn_loss": "l1"},
+    "td-search": {"td_alpha": 0.0, "td_lambda": 1.5, "td_eps": -0.5, "td_episodes": -1},
+    "qcp": {"qcp_alpha": 0.0, "qcp_q0": float("inf")},
+}
+PARAM_CASES = [(a, k) for a, d in BAD_PARAMS.items() for k in d]
 
 
 def test_bad_table_covers_every_field():
     assert set(BAD) == set(cfg.field_names())
+    for name in algorithms.names():
+        t = algorithms.get(name).params_type
+        assert set(BAD_PARAMS.get(name, {})) == set(cfg.field_names(t) if t else ())
 
 
 @pytest.mark.parametrize("name", sorted(BAD))
@@ -53,6 +62,21 @@ def test_invalid_value_raises_naming_field(name):
         cfg.Config(**{name: BAD[name]})
     msg = str(e.value)
     assert msg.startswith(f"{name} must be ") and "got" in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize(("algo", "name"), PARAM_CASES)
+def test_invalid_algorithm_parameter_raises_naming_it(algo, name):
+    with pytest.raises(RefdopError) as e:
+        algorithms.get(algo).params_type(**{name: BAD_PARAMS[algo][name]})
+    assert str(e.value).startswith(f"{name} must be ") and "\n" not in str(e.value)
+
+
+def test_set_routes_each_key_to_its_owner():
+    core, own = algorithms.split_sets(["T=3", "dqn_replay=50", "qcp_q0=1"],
+                                      ["dop", "dqn", "qcp"])
+    assert core == ["T=3"] and own == {"dop": [], "dqn": ["dqn_replay=50"], "qcp": ["qcp_q0=1"]}
+    with pytest.raises(RefdopError, match="unknown config key 'dqn_replay'"):
+        algorithms.split_sets(["dqn_replay=50"], ["dop"])  # no algorithm of the run has it
 
 
 def test_message_format_example():

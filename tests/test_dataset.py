@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 import sims
 from refdop.agent.dataset import Dataset
 from refdop.errors import RefdopError
-from sims.base import to_float_obs
+from refdop.nn.images import to_float_obs
 
 SETTINGS = settings(max_examples=25, deadline=None, derandomize=True)
 OBS = (1, 4, 4)

@@ -64,7 +64,7 @@ def test_policy_is_the_argmax_of_the_updated_network(history):
 def _learner(*overrides):
     sim = Nav()
     c = cfg.with_overrides(cfg.preset("nav"), list(overrides))
-    learner = DOPLearner(sim, c, make_streams(0))
+    learner = DOPLearner(sim, c, None, make_streams(0), None)
     rng = np.random.default_rng(5)
     for _ in range(6):  # 24 transitions from searches with the untrained network
         learner.aggregate(learner_search(sim, learner, c, rng).executed)

@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from refdop import algorithms
 from refdop import config as cfg
 from refdop.algorithms.base import state_keys
 from refdop.algorithms.dqn import (
@@ -58,11 +59,15 @@ TINY = ["noise=0.0", "conv_filters=2", "hidden=8", "batch_size=4", "eval_episode
 
 
 def config_of(*overrides):
-    return cfg.with_overrides(cfg.preset("nav"), [*TINY, *overrides])
+    """(Config, DQNParams) of the `key=value` overrides, each routed to its owner."""
+    core, own = algorithms.split_sets([*TINY, *overrides], ["dqn"])
+    return (cfg.with_overrides(cfg.preset("nav"), core),
+            algorithms.get("dqn").make_params(own["dqn"]))
 
 
-def dqn_of(sim, config, seed=0):
-    return DQN(sim, config, make_streams(seed), state_keys(sim, config))
+def dqn_of(sim, cp, seed=0):
+    config, params = cp
+    return DQN(sim, config, params, make_streams(seed), state_keys(sim, config))
 
 
 def bandit_transition(buf, action):
@@ -217,7 +222,7 @@ def test_dqn_learns_the_better_arm_of_a_bandit(loss):
                   "dqn_target_sync=10", "dqn_train_every=1", "eval_horizon=3",
                   f"dqn_loss={loss}")
     ticks = []
-    h = run_algorithm(Bandit(), c, 0, "dqn", callback=ticks.append)
+    h = run_algorithm(Bandit(), c[0], 0, "dqn", callback=ticks.append, params=c[1])
     s = np.zeros((1, 1), np.int64)
     q = h.net.q_values(Bandit().observe(s[0])[None])[0]
     assert int(h.policy.act(s)[0]) == 1 and q[1] - q[0] > 2.0  # Q* = (0, 1 / (1 - 0.8))
@@ -244,14 +249,14 @@ def test_matched_budget_follows_dops_search_cost():
     nav = cfg.preset("nav")
     assert matched_budget(nav) == 10 * 1 * 4 * (2 + 3 * 10) == 1280
     c = config_of("T=1", "H=2", "M=1", "rollout_cap=1", "descents=2")
-    assert matched_budget(c) == 12 and dqn_of(Bandit(), c).budget == 12
+    assert matched_budget(c[0]) == 12 and dqn_of(Bandit(), c).budget == 12
     assert dqn_of(Bandit(), config_of("dqn_budget=7")).budget == 7
 
 
 def test_dqn_on_nav_is_deterministic_under_a_seed():
     c = config_of("iterations=2", "dqn_budget=30", "dqn_replay=40", "dqn_target_sync=3",
                   "dqn_train_every=1")
-    runs = [run_algorithm(Nav(noise=0.0), c, 5, "dqn") for _ in range(2)]
+    runs = [run_algorithm(Nav(noise=0.0), c[0], 5, "dqn", params=c[1]) for _ in range(2)]
     a, b = ([r.metrics for r in h.records] for h in runs)
     assert a == b
     assert [m["sim_calls"] for m in a] == [30, 60] and [m["transitions"] for m in a] == [30, 30]
@@ -261,5 +266,5 @@ def test_dqn_on_nav_is_deterministic_under_a_seed():
     assert a[1]["states_explored"] == a[0]["states_explored"] + a[1]["states_new"]
     nets = [h.net for h in runs]
     assert all(np.array_equal(nets[0].params[k], nets[1].params[k]) for k in nets[0].params)
-    other = run_algorithm(Nav(noise=0.0), c, 6, "dqn")
+    other = run_algorithm(Nav(noise=0.0), c[0], 6, "dqn", params=c[1])
     assert [r.metrics for r in other.records] != a

@@ -1,9 +1,12 @@
 """Q-CP: the tabular Q-learning update by hand, DOP's search unchanged on the same Q,
 and runs through the harness."""
 
+import types
+
 import numpy as np
 import pytest
 
+from refdop import algorithms
 from refdop import config as cfg
 from refdop.agent.policy import EpsilonGreedy, RandomPolicy
 from refdop.algorithms import qcp
@@ -57,8 +60,8 @@ def _transitions(sim, rng, n):
 @pytest.mark.parametrize("terminal", ["absorbing", "mask"])
 def test_update_is_q_learning_in_a_seeded_order(terminal):
     sim = Nav(noise=0.0)
-    c = cfg.Config(terminal=terminal, passes=2, qcp_q0=0.25)
-    learner = qcp.QCPLearner(sim, c, make_streams(3), Keys(sim.keys, sim.keys))
+    c = cfg.Config(terminal=terminal, passes=2)
+    learner = qcp.QCPLearner(sim, c, qcp.QCPParams(qcp_q0=0.25), make_streams(3), _keys(sim))
     batch = _transitions(sim, np.random.default_rng(0), 12)
     learner.aggregate(batch)
     assert learner.dataset_size() == 12
@@ -75,15 +78,15 @@ def test_update_is_q_learning_in_a_seeded_order(terminal):
             r = batch.rewards[j]
             y = (r / (1 - c.gamma) if terminal == "absorbing" else r) if batch.terminals[j] \
                 else r + c.gamma * q2.max()
-            q[batch.actions[j]] += c.qcp_alpha * (y - q[batch.actions[j]])
+            q[batch.actions[j]] += learner.params.qcp_alpha * (y - q[batch.actions[j]])
     assert np.array_equal(learner.q_fn(batch.states), np.stack([table[int(k)] for k in ks]))
     assert learner.updates == 24 and learner.loss > 0
 
 
 def test_unseen_states_take_q0_and_policies_are_frozen():
     sim = Nav()
-    c = cfg.Config(qcp_q0=-0.5)
-    learner = qcp.QCPLearner(sim, c, make_streams(0), Keys(sim.keys, sim.keys))
+    c = cfg.Config()
+    learner = qcp.QCPLearner(sim, c, qcp.QCPParams(qcp_q0=-0.5), make_streams(0), _keys(sim))
     assert isinstance(learner.previous, RandomPolicy)  # pi^0 = uniform random
     batch = _transitions(sim, np.random.default_rng(1), 6)
     unseen = np.stack([sim.reset(np.random.default_rng(9)) for _ in range(2)])
@@ -93,14 +96,14 @@ def test_unseen_states_take_q0_and_policies_are_frozen():
     pi1 = learner.next_policy()
     q1 = pi1.q(batch.states)
     assert np.array_equal(pi1.act(batch.states), np.argmax(q1, axis=1))
-    plan_q, plan_policy = learner.planning_copy()
+    plan_q, plan_policy = learner.planning()
     learner.aggregate(batch)
     learner.update(2)  # moves the live table, not pi^1 nor the planner's copy
     assert not np.array_equal(learner.q_fn(batch.states), q1)
     assert np.array_equal(pi1.q(batch.states), q1) and np.array_equal(plan_q(batch.states), q1)
     assert plan_policy is pi1
-    greedy = qcp.QCPLearner(sim, cfg.Config(pi0="greedy"), make_streams(0),
-                            Keys(sim.keys, sim.keys))
+    greedy = qcp.QCPLearner(sim, cfg.Config(pi0="greedy"), qcp.QCPParams(), make_streams(0),
+                            _keys(sim))
     assert np.array_equal(greedy.previous.act(unseen), [0, 0])  # all q0: lowest index
 
 
@@ -109,7 +112,8 @@ def test_search_gets_the_same_admissible_sets_as_dop_on_the_same_q():
     table, and a plain dict of the same rows), both build the same trees."""
     sim = Nav(noise=0.0)
     c = cfg.preset("nav")
-    algo = qcp.QCP(sim, c, make_streams(0), Keys(sim.keys, sim.keys))
+    algo = algorithms.get("qcp").build(sim, c, qcp.QCPParams(), make_streams(0),
+                                       Keys(sim.keys, sim.keys))
     assert type(algo.search) is Search and algo.search.rule is RULES["admissible"]
     learner = algo.learner
     rng = np.random.default_rng(2)
@@ -120,7 +124,7 @@ def test_search_gets_the_same_admissible_sets_as_dop_on_the_same_q():
     assert len(rows) > 10 and any(np.ptp(v) > 0 for v in rows.values())
 
     def same_q(states):
-        return np.stack([rows.get(int(k), np.full(sim.n_actions, c.qcp_q0))
+        return np.stack([rows.get(int(k), np.full(sim.n_actions, learner.params.qcp_q0))
                          for k in sim.keys(states)])
 
     dop = Search(sim, "admissible", SearchParams.from_config(c), sim.keys, sim.keys)
@@ -155,7 +159,7 @@ def test_runs_through_the_harness_and_counts(history):
     assert [r["updates"] for r in m] == list(passes * np.cumsum([r["dataset"] for r in m]))
     assert all(r["loss"] > 0 and r["sim_calls"] > 0 for r in m)
     assert m[0]["lam"] == 0.5 and m[1]["lam"] == 0.55
-    assert history.net is None and history.dataset is None and not history.algorithm.checkpoints
+    assert history.net is None and history.dataset is None and not algorithms.get("qcp").learns
 
 
 def test_deterministic_under_a_seed(history):
@@ -177,3 +181,8 @@ def test_planner_leaves_the_table_untouched(history):
     planner.act(states, np.random.default_rng(0))
     assert table.index == index and np.array_equal(table.values, values)
     assert planner.decisions == 2 and planner.sim_calls > 0
+
+
+def _keys(sim):
+    """What QCPLearner reads of the run's search: its state identity."""
+    return types.SimpleNamespace(key_fn=sim.keys, lookup_fn=sim.keys)

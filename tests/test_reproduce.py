@@ -72,7 +72,7 @@ def test_mini_sweep_writes_every_run_figure_and_table():
             assert os.path.getsize(os.path.join(out, "figures", f"{t}_{kind}.png")) > 10_000
     ck = {n for n in os.listdir(os.path.join(out, "checkpoints")) if n.endswith(".npz")}
     assert ck == {f"{t}-{a}-seed{s}.npz" for t, a, s, _ in expected_keys()
-                  if algorithms.get(a).cls.checkpoints}
+                  if algorithms.get(a).learns}
     assert {f"{t}-dop-seed{s}.npz" for t in TASKS for s in (0, 1)} <= ck
     text = open(os.path.join(out, "REPRODUCTION.md"), encoding="utf-8").read()
     for t in TASKS:

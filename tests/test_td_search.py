@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from refdop import algorithms
 from refdop import config as cfg
 from refdop.algorithms import features as F
 from refdop.algorithms import td_search as td
@@ -23,8 +24,8 @@ from sims.nav import Nav
 
 HERE = os.path.dirname(__file__)
 TINY = cfg.with_overrides(cfg.preset("nav"), [
-    "iterations=2", "T=2", "td_episodes=2", "eval_episodes=3", "eval_horizon=3",
-    "eval_descents=2"])
+    "iterations=2", "T=2", "eval_episodes=3", "eval_horizon=3", "eval_descents=2"])
+TINY_PARAMS = td.TDParams(td_episodes=2)
 
 
 
@@ -95,9 +96,10 @@ def test_one_episode_by_hand(chain_features, terminal, w00, w11):
     """The same chain through SarsaLambda.episode: absorbing y_T = 1 / (1 - 0.8) = 5, so
     delta_2 = 4.6, w[0, 0] = 0.512 + 0.1 * 4.6 * 0.4 and w[1, 1] = 0.4 + 0.46."""
     sim = Chain([0.3, 1.0], n_actions=2)
-    c = cfg.Config(gamma=0.8, td_lambda=0.5, td_alpha=0.1, td_eps=0.0, terminal=terminal)
+    c = cfg.Config(gamma=0.8, terminal=terminal)
+    p = td.TDParams(td_lambda=0.5, td_alpha=0.1, td_eps=0.0)
     w = np.array([[0.5, 0.2, 0.0], [0.1, 0.4, 0.0]])
-    search = td.SarsaLambda(sim, F.features_for(sim), w, c)
+    search = td.SarsaLambda(sim, F.features_for(sim), w, c, p)
     visited, n, total = search.episode(np.zeros(1, np.int64), np.random.default_rng(0))
     assert n == 2 and visited[:, 0].tolist() == [0, 1, 2]
     assert np.allclose(w, [[w00, 0.2, 0], [0.1, w11, 0]])
@@ -109,9 +111,10 @@ def test_one_episode_by_hand(chain_features, terminal, w00, w11):
 def test_values_converge_to_the_discounted_returns(chain_features, terminal):
     """Q(k) = r_k + gamma Q(k+1) along a deterministic chain, Q(last) = y_T(r)."""
     rewards, gamma = [0.2, 0.4, 0.6, 1.0], 0.8
-    c = cfg.Config(gamma=gamma, T=3, td_episodes=40, terminal=terminal, noise=0.0)
+    c = cfg.Config(gamma=gamma, T=3, terminal=terminal, noise=0.0)
     sim = Chain(rewards)
-    algo = td.TDSearch(sim, c, make_streams(0), Keys(sim.keys, sim.keys))
+    algo = td.TDSearch(sim, c, td.TDParams(td_episodes=40), make_streams(0),
+                       Keys(sim.keys, sim.keys))
     for i in range(1, 9):
         algo.collect(i, lambda: None)
     true = [float(np.asarray(rewards[-1] / (1 - gamma) if terminal == "absorbing"
@@ -209,13 +212,13 @@ def test_matched_budget_rule():
     assert td.matched_episodes(cfg.Config(H=2, M=1, rollout_cap=4, descents=3)) == 5
     sim = Nav()
     keys = Keys(sim.keys, sim.keys)
-    assert td.TDSearch(sim, c, make_streams(0), keys).episodes == 9
-    assert td.TDSearch(sim, cfg.Config(td_episodes=3), make_streams(0), keys).episodes == 3
+    assert td.TDSearch(sim, c, td.TDParams(), make_streams(0), keys).episodes == 9
+    assert td.TDSearch(sim, c, td.TDParams(td_episodes=3), make_streams(0), keys).episodes == 3
 
 
 @pytest.fixture(scope="module")
 def history():
-    return run_algorithm(Nav(), TINY, seed=1, algo="td-search")
+    return run_algorithm(Nav(), TINY, seed=1, algo="td-search", params=TINY_PARAMS)
 
 
 def _metrics(h):
@@ -231,20 +234,20 @@ def test_runs_through_the_harness_and_counts(history):
     assert all(r["dataset"] is None and r["lam"] is None and r["loss"] > 0 for r in m)
     assert m[1]["states_explored"] <= m[0]["states_explored"] + m[1]["states_new"]
     assert history.algorithm.w.any()  # learned, and kept across iterations
-    assert history.net is None and not history.algorithm.checkpoints
+    assert history.net is None and not algorithms.get("td-search").learns
 
 
 def test_deterministic_under_a_seed(history):
-    again = run_algorithm(Nav(), TINY, seed=1, algo="td-search")
+    again = run_algorithm(Nav(), TINY, seed=1, algo="td-search", params=TINY_PARAMS)
     assert _metrics(again) == _metrics(history)
     assert np.array_equal(again.algorithm.w, history.algorithm.w)
-    other = run_algorithm(Nav(), TINY, seed=2, algo="td-search")
+    other = run_algorithm(Nav(), TINY, seed=2, algo="td-search", params=TINY_PARAMS)
     assert not np.array_equal(other.algorithm.w, history.algorithm.w)
 
 
 def test_weights_persist_across_iterations():
     sim = Nav()
-    algo = td.TDSearch(sim, TINY, make_streams(0), Keys(sim.keys, sim.keys))
+    algo = td.TDSearch(sim, TINY, TINY_PARAMS, make_streams(0), Keys(sim.keys, sim.keys))
     algo.collect(1, lambda: None)
     after_1 = algo.w.copy()
     seen = []
@@ -292,12 +295,10 @@ NO_JIT_RUN = """
 import json, sys
 sys.path.insert(0, sys.argv[1])
 import test_td_search as t
-from refdop import algorithms
 from refdop.experiment.harness import run_algorithm
 from sims.nav import Nav
-if "td-search" not in algorithms.names():
-    algorithms.register("td-search", "refdop.algorithms.td_search:TDSearch", "TD-search", "k")
-print(json.dumps([r.metrics for r in run_algorithm(Nav(), t.TINY, 1, "td-search").records]))
+print(json.dumps([r.metrics for r in run_algorithm(Nav(), t.TINY, 1, "td-search",
+                                            params=t.TINY_PARAMS).records]))
 """
 
 

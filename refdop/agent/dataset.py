@@ -21,7 +21,7 @@ import numpy as np
 
 from refdop.checks import positive_int
 from refdop.errors import RefdopError
-from sims.base import to_float_obs
+from refdop.nn.images import to_float_obs
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from refdop.search import tree as T
-from sims.base import to_float_obs
+from refdop.nn.images import to_float_obs
 
 
 class RandomPolicy:

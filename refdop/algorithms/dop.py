@@ -10,24 +10,32 @@
         Q_theta.UPDATE(D^{0:i}, alpha, gamma)        here when config.update == 'iteration'
     4)  pi^i(s) <- argmax_a Q_theta(s, a)
 
-`DOP.collect` is lines 1-3, `DOP.update` the UPDATE and `DOP.end_iteration` line 4;
+`Algorithm1.collect` is lines 1-3, `update` the UPDATE and `end_iteration` line 4;
 refdop.experiment.harness runs them, times them and evaluates the result. Our readings
 (PAPER_NOTES.md, "Ambiguities"): pi^0 is uniform random; UPDATE runs once per
 iteration, as the text's step 3 says (Alg. 1 puts it in the t loop; `update='step'`
 does that); a trajectory that reaches a terminal state restarts from a fresh
 s_0 ~ Delta; pi^{i-1} stays frozen during iteration i even when UPDATE runs every step.
 
-The UCT baselines (refdop.algorithms.uct) and Q-CP run this same loop with another
-candidate rule or another learner.
+The loop is composed of two parts, so that the baselines that share it are short
+definitions in the registry (refdop.algorithms), not subclasses of DOP:
+
+    the candidate rule of the search (step 2a)     what is learned (a Learner)
+    DOP          'admissible' (Eq. 2)              DOPLearner: Q_theta, D^{0:i}
+    Q-CP         'admissible'                      QCPLearner: a table, D^{0:i}
+    vanilla-UCT  'all'                             TreeLearner: the search tree
+    random-UCT   'one-random'                      TreeLearner
 """
 
 from __future__ import annotations
+
+import importlib
 
 from refdop import config as cfg
 from refdop.agent.dataset import Dataset
 from refdop.agent.planner import FastSearchPlanner, SearchPlanner
 from refdop.agent.policy import CachedObserver, EpsilonGreedy, QPolicy, RandomPolicy
-from refdop.algorithms.base import Algorithm, state_keys
+from refdop.algorithms.base import Algorithm, Rollout, state_keys
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import q_update
 from refdop.search import Search, SearchParams, Transitions
@@ -35,9 +43,9 @@ from refdop.search.sim_kernels import planning_kernels
 
 
 class DOPLearner:
-    """Q_theta, its optimiser and D^{0:i}: the learning half of Algorithm 1."""
+    """Q_theta, its optimiser and D^{0:i}: DOP's Learner (refdop.algorithms.base)."""
 
-    def __init__(self, sim, config: cfg.Config, streams):
+    def __init__(self, sim, config: cfg.Config, params, streams, search):
         self.sim, self.config, self.streams = sim, config, streams
         self.net = QNetwork(obs_shape=sim.obs_shape, n_actions=sim.n_actions,
                             conv_filters=config.conv_filters, hidden=config.hidden,
@@ -58,8 +66,10 @@ class DOPLearner:
             return self.previous.q(states)
         return self.live.q(states)
 
-    def dataset_size(self) -> int:
-        return len(self.data)
+    def rollout(self) -> Rollout:
+        if isinstance(self.previous, QPolicy):
+            return Rollout("q", self.previous.q)
+        return Rollout("random")
 
     def aggregate(self, batch: Transitions) -> None:
         """Alg. 1 line 3: D^{0:i} <- D^i U D^{0:i-1}."""
@@ -88,7 +98,10 @@ class DOPLearner:
         self.previous = QPolicy(self.net.copy(), self.sim)
         return self.previous
 
-    def planning_copy(self):
+    def policy(self):
+        return self.previous
+
+    def planning(self):
         """(q_fn, greedy policy) of pi^i for a planner, with a Q-row cache of their own: a
         shared cache would change which batch computes a row, and so the training's bits.
         Images are cached across iterations (they do not change when Q does)."""
@@ -99,38 +112,44 @@ class DOPLearner:
         policy = QPolicy(self.previous.net, self.sim, observe=self._observer)
         return policy.q, policy
 
+    def counters(self) -> dict:
+        return dict(dataset=len(self.data), loss=self.loss, updates=self.updates)
 
-class DOP(Algorithm):
-    """Algorithm 1: UCT_DOP searches from the states pi^{i-1} visits, and Q_theta learned
-    on everything they executed (DAgger)."""
+    def checkpoint(self):
+        return self.net
 
-    checkpoints = True
-    #: the candidate rule of the search (refdop.search.uct.RULES)
-    rule = "admissible"
 
-    def __init__(self, sim, config, streams, keys):
-        super().__init__(sim, config, streams, keys)
-        self.search = Search(sim, self.rule, SearchParams.from_config(config), keys.key_fn,
+def _load(target: str):
+    module, name = target.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+class Algorithm1(Algorithm):
+    """Algorithm 1 over a candidate rule and a Learner (module docstring): UCT_DOP searches
+    from the states pi^{i-1} visits, and the learner fed everything they executed."""
+
+    def __init__(self, sim, config, params, streams, keys, rule: str, learner):
+        super().__init__(sim, config, params, streams, keys)
+        self.rule = rule
+        self.search = Search(sim, rule, SearchParams.from_config(config), keys.key_fn,
                              keys.lookup_fn)
-        self.learner = self.make_learner()
+        learner_cls = _load(learner) if isinstance(learner, str) else learner
+        self.learner = learner_cls(sim, config, params, streams, self.search)
         self.dataset = getattr(self.learner, "data", None)
         self.lam = cfg.lambda_schedule(config, 1)
-
-    def make_learner(self):
-        return DOPLearner(self.sim, self.config, self.streams)
 
     def collect(self, i, tick):
         """Lines 1-3 of iteration i; returns |D^i|."""
         sim, c, learner, rng = self.sim, self.config, self.learner, self.streams.search
         self.lam = lam = cfg.lambda_schedule(c, i)
-        rollout = EpsilonGreedy(learner.previous, c.rollout_eps, sim.n_actions)
+        rollout = EpsilonGreedy(learner.policy(), c.rollout_eps, sim.n_actions)
         self.search.start_iteration()
         n_new = 0
         s = sim.reset(self.streams.sim)                                # s_0 ~ Delta
         for _t in range(1, c.T + 1):
             if sim.is_terminal(s):  # the goal was reached: start again from Delta
                 s = sim.reset(self.streams.sim)
-            a = int(learner.previous.act(s[None], rng)[0])
+            a = int(learner.policy().act(s[None], rng)[0])
             s, _, _ = sim.step(s, a, self.streams.sim)                 # 1) s_t
             result = self.search.run(s, lam, rng, q_fn=learner.q_fn,   # 2) D^i
                                      rollout_policy=rollout.act)
@@ -153,22 +172,22 @@ class DOP(Algorithm):
         self.learner.next_policy()                                     # 4) pi^i
 
     def policy(self):
-        return self.learner.previous
+        return self.learner.policy()
 
     def counters(self):
-        s, lr = self.search, self.learner
+        s = self.search
         return dict(states_explored=s.explored.total, states_new=s.explored.new_this_iteration,
                     states_generated=s.generated.total,
                     states_generated_new=s.generated.new_this_iteration,
                     nodes_expanded=s.nodes_expanded, sim_calls=s.sim_calls,
-                    candidates_mean=s.candidates_mean(), dataset=lr.dataset_size(),
-                    loss=lr.loss, lam=self.lam, updates=lr.updates)
+                    candidates_mean=s.candidates_mean(), lam=self.lam,
+                    **self.learner.counters())
 
     def planner(self, i):
-        """UCT_DOP from every decision state with Q_theta of iteration i and lambda_i, a fresh
-        tree and config.eval_descents descents (refdop.agent.planner.SearchPlanner)."""
+        """UCT_DOP from every decision state with the learner's Q of iteration i and
+        lambda_i, a fresh tree and config.eval_descents descents (refdop.agent.planner)."""
         c = self.config
-        q_fn, greedy = self.learner.planning_copy()
+        q_fn, greedy = self.learner.planning()
         params = SearchParams.from_config(c, descents=c.eval_descents)
         kernels = planning_kernels(self.sim) if c.key == "exact" else None
         if kernels is not None:
@@ -180,4 +199,4 @@ class DOP(Algorithm):
                              self.lam, rollout.act, c.eval_root)
 
     def checkpoint(self):
-        return getattr(self.learner, "net", None)
+        return self.learner.checkpoint()

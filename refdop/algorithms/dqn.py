@@ -50,16 +50,38 @@ Our readings:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from refdop.agent.planner import GreedyPlanner
 from refdop.agent.policy import QPolicy
 from refdop.algorithms.base import Algorithm
 from refdop.algorithms.replay import ReplayBuffer
+from refdop.config import Validated, param
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import check_finite
 from refdop.search.explored import ExploredStates
-from sims.base import to_float_obs
+from refdop.nn.images import to_float_obs
+
+
+@dataclass(frozen=True)
+class DQNParams(Validated):
+    """DQN's own parameters (the `--set` keys dqn_*); Config holds the shared ones."""
+
+    dqn_replay: int = param(10000, "DQN replay-buffer capacity, in transitions", lo=1)
+    dqn_target_sync: int = param(100, "DQN Adam steps between target-network syncs", lo=1)
+    dqn_eps_start: float = param(1.0, "DQN epsilon-greedy: epsilon at the first transition",
+                                 lo=0.0, hi=1.0)
+    dqn_eps_end: float = param(0.1, "DQN epsilon-greedy: final epsilon", lo=0.0, hi=1.0)
+    dqn_eps_decay: int = param(2000, "DQN transitions over which epsilon falls linearly", lo=1)
+    dqn_train_every: int = param(4, "DQN transitions per Adam step (Mnih et al.'s update "
+                                 "frequency, 4)", lo=1)
+    dqn_budget: int = param(0, "DQN transitions per iteration; 0 matches DOP's simulator calls "
+                            "per iteration (refdop.algorithms.dqn.matched_budget)", lo=0)
+    dqn_loss: str = param("l2", "DQN loss: 'l2' (DOP's Eq. 1) or 'huber' (Mnih et al.)",
+                          choices=("l2", "huber"))
+
 
 HUBER_DELTA = 1.0  # Mnih et al. clip the error term to [-1, 1]
 
@@ -144,16 +166,16 @@ class DQN(Algorithm):
 
     checkpoints = True
 
-    def __init__(self, sim, config, streams, keys):
-        super().__init__(sim, config, streams, keys)
+    def __init__(self, sim, config, params, streams, keys):
+        super().__init__(sim, config, params, streams, keys)
         c = config
         self.net = QNetwork(obs_shape=sim.obs_shape, n_actions=sim.n_actions,
                             conv_filters=c.conv_filters, hidden=c.hidden, rng=streams.net_init)
         self.target = self.net.copy()                      # theta^- = theta
         self.opt = Adam(self.net.params, lr=c.lr, beta1=c.beta1, beta2=c.beta2,
                         eps=c.adam_eps, grad_clip=c.grad_clip)
-        self.replay = ReplayBuffer(c.dqn_replay, sim.obs_shape)
-        self.budget = c.dqn_budget or matched_budget(c)
+        self.replay = ReplayBuffer(self.params.dqn_replay, sim.obs_shape)
+        self.budget = self.params.dqn_budget or matched_budget(c)
         self.explored = ExploredStates()
         self.steps = self.updates = 0
         self._losses: list[float] = []
@@ -161,8 +183,8 @@ class DQN(Algorithm):
 
     # --- Algorithm 1 ------------------------------------------------------------------------
     def epsilon(self) -> float:
-        c = self.config
-        return epsilon(self.steps, c.dqn_eps_start, c.dqn_eps_end, c.dqn_eps_decay)
+        p = self.params
+        return epsilon(self.steps, p.dqn_eps_start, p.dqn_eps_end, p.dqn_eps_decay)
 
     def act(self, obs_u8: np.ndarray) -> int:
         """Step 1: epsilon-greedy in the live Q for the image obs_u8 (C, H, W)."""
@@ -178,7 +200,7 @@ class DQN(Algorithm):
         """Steps 3-6: one Adam step on a uniform mini-batch of D; the loss before it."""
         c = self.config
         batch = self.replay.sample(c.batch_size, self.streams.minibatch)
-        if c.dqn_loss == "huber":
+        if self.params.dqn_loss == "huber":
             loss, grads = huber_loss_and_grads(self.net, batch, c.gamma, c.terminal,
                                                self.target)
         else:
@@ -187,7 +209,7 @@ class DQN(Algorithm):
         check_finite(loss, grads, i, self.updates + 1)
         self.opt.step(grads)
         self.updates += 1
-        if self.updates % c.dqn_target_sync == 0:          # 6) Q^ <- Q
+        if self.updates % self.params.dqn_target_sync == 0:            # 6) Q^ <- Q
             self.sync_target()
         return loss
 
@@ -208,7 +230,8 @@ class DQN(Algorithm):
             self.replay.add(obs, a, r, next_obs, term)
             self.explored.add(self.keys.key_fn(s[None]))
             self.steps += 1
-            if self.steps % c.dqn_train_every == 0 and len(self.replay) >= c.batch_size:
+            due = self.steps % self.params.dqn_train_every == 0
+            if due and len(self.replay) >= c.batch_size:
                 self._losses.append(self.train_step(i))                 # 3-6)
             if term:
                 return n

@@ -41,13 +41,26 @@ The learner (the hook refdop.algorithms.dop.DOP.make_learner):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 
 from refdop.agent.policy import RandomPolicy
-from refdop.algorithms.dop import DOP
+from refdop.algorithms.base import Keys, Rollout
+from refdop.config import Validated, param
 from refdop.search import Transitions
 from refdop.values import terminal_target
+
+
+@dataclass(frozen=True)
+class QCPParams(Validated):
+    """Q-CP's own parameters (the `--set` keys qcp_*); Config holds the shared ones."""
+
+    qcp_alpha: float = param(0.15, "Q-CP tabular Q-learning rate (the paper's alpha)", lo=0.0,
+                             lo_open=True, hi=1.0)
+    qcp_q0: float = param(0.0, "Q-CP: Q of a (state, action) never updated", lo=-1e6, hi=1e6)
+
 
 
 @njit(cache=True)
@@ -129,18 +142,20 @@ class TabularQPolicy:
 
 
 class QCPLearner:
-    """Q-CP's learning half: the table, D^{0:i} and Q-learning (module docstring)."""
+    """Q-CP's Learner (refdop.algorithms.base): the table, D^{0:i} and Q-learning (module
+    docstring)."""
 
-    def __init__(self, sim, config, streams, keys):
-        self.sim, self.config, self.streams, self.keys = sim, config, streams, keys
-        self.table = TabularQ(sim.n_actions, config.qcp_q0)
+    def __init__(self, sim, config, params: QCPParams, streams, search):
+        self.sim, self.config, self.params, self.streams = sim, config, params, streams
+        self.keys = Keys(search.key_fn, search.lookup_fn)
+        self.table = TabularQ(sim.n_actions, params.qcp_q0)
         self._d = {f: np.empty(0, t) for f, t in (("s", np.int64), ("a", np.int64),
                                                   ("r", np.float64), ("s2", np.int64),
                                                   ("terminal", bool), ("y", np.float64))}
         self.loss: float | None = None
         self.updates = 0  # tabular Q-learning updates so far
         self.previous = (RandomPolicy(sim.n_actions) if config.pi0 == "random"
-                         else TabularQPolicy(self.table.copy(), keys.lookup_fn))  # pi^0
+                         else TabularQPolicy(self.table.copy(), self.keys.lookup_fn))  # pi^0
 
     def q_fn(self, states) -> np.ndarray:
         """Q for the search: states [K, ...] -> float64 [K, A]. The live table, which
@@ -149,6 +164,11 @@ class QCPLearner:
 
     def dataset_size(self) -> int:
         return len(self._d["a"])
+
+    def rollout(self) -> Rollout:
+        if isinstance(self.previous, TabularQPolicy):
+            return Rollout("q", self.previous.q)
+        return Rollout("random")
 
     def aggregate(self, batch: Transitions) -> None:
         """Alg. 1 line 3: D^{0:i} <- D^i U D^{0:i-1}."""
@@ -172,7 +192,8 @@ class QCPLearner:
         for _ in range(c.passes):
             order = self.streams.minibatch.permutation(n).astype(np.int64)
             loss += q_learning_pass(self.table.values, d["s"], d["a"], d["r"], d["s2"],
-                                    d["terminal"], d["y"], order, c.qcp_alpha, c.gamma)
+                                    d["terminal"], d["y"], order, self.params.qcp_alpha,
+                                    c.gamma)
             if tick is not None:  # one pass: progress for long updates
                 tick()
         self.loss = loss / (n * c.passes)
@@ -183,20 +204,19 @@ class QCPLearner:
         self.previous = TabularQPolicy(self.table.copy(), self.keys.lookup_fn)
         return self.previous
 
-    def planning_copy(self):
+    def policy(self):
+        return self.previous
+
+    def planning(self):
         """(q_fn, greedy policy) of pi^i for a planner: reads of a frozen table."""
         policy = self.previous
         if not isinstance(policy, TabularQPolicy):  # pi^0 random: Q is the table as it is
             return TabularQPolicy(self.table.copy(), self.keys.lookup_fn).q, policy
         return policy.q, policy
 
+    def counters(self) -> dict:
+        return dict(dataset=self.dataset_size(), loss=self.loss, updates=self.updates)
 
-class QCP(DOP):
-    """Q-CP: Algorithm 1 and UCT_DOP (the admissible rule, unchanged) on a tabular Q
-    learned by Q-learning (module docstring)."""
+    def checkpoint(self):
+        return None  # the table is not a QNetwork
 
-    checkpoints = False  # the table is not a QNetwork
-    rule = "admissible"
-
-    def make_learner(self):
-        return QCPLearner(self.sim, self.config, self.streams, self.keys)

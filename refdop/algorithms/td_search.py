@@ -55,14 +55,31 @@ episodes visited; loss the mean |delta| of the iteration. No dataset, no lambda.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from refdop.algorithms.base import Algorithm
 from refdop.algorithms.features import OneHotFeatures, features_for
+from refdop.config import Validated, param
 from refdop.search.explored import ExploredStates
 from refdop.values import terminal_target
+
+
+@dataclass(frozen=True)
+class TDParams(Validated):
+    """TD-search's own parameters (the `--set` keys td_*); Config holds the shared ones."""
+
+    td_alpha: float = param(1.0, "TD-search step size of linear Sarsa(lambda), divided by the "
+                            "number of active features |phi(s)| (chosen on held-out seeds, "
+                            "PAPER_NOTES.md)", lo=0.0, lo_open=True)
+    td_lambda: float = param(0.8, "TD-search eligibility-trace decay lambda", lo=0.0, hi=1.0)
+    td_eps: float = param(0.1, "TD-search epsilon-greedy exploration", lo=0.0, hi=1.0)
+    td_episodes: int = param(0, "TD-search simulated episodes per real step; 0 matches DOP's "
+                             "search budget: ceil(descents H (1 + M rollout_cap) / (H + "
+                             "rollout_cap)) (PAPER_NOTES.md)", lo=0)
+
 
 # --- kernels: one equation each, and the step that chains them ------------------------
 
@@ -187,11 +204,11 @@ class SarsaLambda:
     """Simulated episodes of linear Sarsa(lambda) on the weights `w` (float64 [A, F],
     updated in place). Holds the scratch buffers of one episode."""
 
-    def __init__(self, sim, features: OneHotFeatures, w: np.ndarray, config):
+    def __init__(self, sim, features: OneHotFeatures, w: np.ndarray, config, params: TDParams):
         self.sim, self.features, self.w = sim, features, w
-        c = config
-        self.alpha = c.td_alpha / features.n_active
-        self.gamma, self.lam, self.eps, self.terminal = c.gamma, c.td_lambda, c.td_eps, c.terminal
+        c, p = config, params
+        self.alpha = p.td_alpha / features.n_active
+        self.gamma, self.lam, self.eps, self.terminal = c.gamma, p.td_lambda, p.td_eps, c.terminal
         self.length = c.H + c.rollout_cap
         a, n = w.shape[0], features.n_active
         self.e = np.zeros_like(w)
@@ -263,9 +280,9 @@ class TDSearchPlanner:
     weights, then the greedy action. Draws only from the rng given to `act`; states are
     counted by the simulator's exact key, per decision."""
 
-    def __init__(self, sim, features, w: np.ndarray, config, episodes: int):
+    def __init__(self, sim, features, w: np.ndarray, config, params: TDParams, episodes: int):
         self.sim, self.w0, self.episodes = sim, w.copy(), episodes
-        self.search = SarsaLambda(sim, features, w.copy(), config)
+        self.search = SarsaLambda(sim, features, w.copy(), config, params)
         self.decisions = self.states_explored = self.sim_calls = 0
 
     def act(self, states, rng) -> np.ndarray:
@@ -289,12 +306,12 @@ class TDSearch(Algorithm):
 
     checkpoints = False
 
-    def __init__(self, sim, config, streams, keys):
-        super().__init__(sim, config, streams, keys)
+    def __init__(self, sim, config, params, streams, keys):
+        super().__init__(sim, config, params, streams, keys)
         self.features = features_for(sim)
         self.w = np.zeros((sim.n_actions, self.features.n_features))  # theta, [A, F]
-        self.search = SarsaLambda(sim, self.features, self.w, config)
-        self.episodes = config.td_episodes or matched_episodes(config)
+        self.search = SarsaLambda(sim, self.features, self.w, config, params)
+        self.episodes = params.td_episodes or matched_episodes(config)
         self.explored = ExploredStates()
         self.sim_calls = self.updates = 0
         self.loss: float | None = None
@@ -341,7 +358,7 @@ class TDSearch(Algorithm):
 
     def planner(self, i):
         return TDSearchPlanner(self.sim, self.features, self._policy.w, self.config,
-                               self.config.eval_descents)
+                               self.params, self.config.eval_descents)
 
     def counters(self):
         return dict(states_explored=self.explored.total,

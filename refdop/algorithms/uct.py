@@ -1,58 +1,48 @@
-"""The UCT baselines of Sec. 4: vanilla-UCT and random-UCT.
+"""The UCT baselines' learner (Sec. 4): their knowledge is the search tree itself.
 
-They run DOP's loop (refdop.algorithms.dop.DOP.collect) and the same search code with another
-candidate rule (refdop.search.uct.RULES), and no network: vanilla-UCT expands every
-action of a node, random-UCT one uniformly random action per visit. Their policy is
-the best mean backed-up return in the persistent tree statistics, with a seeded
-random action where a state is unseen (refdop.agent.policy.TreePolicy). They learn
-nothing else, so lines 3-4 of Algorithm 1 only count transitions.
+vanilla-UCT and random-UCT run Algorithm 1 (refdop.algorithms.dop.Algorithm1) with the
+candidate rules 'all' (every action of a node) and 'one-random' (one uniformly random
+action per visit), and this learner: no network, no dataset. Their policy is the best
+mean backed-up return in the persistent tree statistics, with a seeded random action
+where a state is unseen (refdop.agent.policy.TreePolicy), so lines 3-4 of Algorithm 1
+only count transitions.
 """
 
 from __future__ import annotations
 
 from refdop.agent.policy import TreePolicy
-from refdop.algorithms.dop import DOP
+from refdop.algorithms.base import Rollout
 
 
 class TreeLearner:
-    """The 'learner' of a UCT baseline: its knowledge is the search tree itself."""
+    """The Learner (refdop.algorithms.base) of a UCT baseline."""
 
     q_fn = None  # the baselines never read a Q function
-    loss = None
-    updates = None
 
-    def __init__(self, search):
-        self.previous = TreePolicy(search)
+    def __init__(self, sim, config, params, streams, search):
+        self._policy = TreePolicy(search)
+
+    def rollout(self) -> Rollout:
+        return Rollout("tree")
 
     def aggregate(self, batch) -> None:
         pass
-
-    def dataset_size(self) -> None:
-        return None  # the baselines keep no dataset
 
     def update(self, i: int, tick=None) -> None:
         pass
 
     def next_policy(self):
-        return self.previous
+        return self._policy
 
-    def planning_copy(self):
+    def policy(self):
+        return self._policy
+
+    def planning(self):
         """(no Q, the tree policy): TreePolicy only reads the training tree."""
-        return None, self.previous
+        return None, self._policy
 
+    def counters(self) -> dict:
+        return dict(dataset=None, loss=None, updates=None)
 
-class VanillaUCT(DOP):
-    """Standard UCT: every action is expanded at every node (Sec. 4)."""
-
-    checkpoints = False
-    rule = "all"
-
-    def make_learner(self):
-        return TreeLearner(self.search)
-
-
-class RandomUCT(VanillaUCT):
-    """Random-UCT: 'at each step of the Monte-Carlo search one action is randomly
-    expanded' (Sec. 4)."""
-
-    rule = "one-random"
+    def checkpoint(self):
+        return None

@@ -90,9 +90,14 @@ def make_sim(task: str, config: cfg.Config):
 class Run:
     """One (algorithm, seed) run on `sim` with `config`. `algorithm` is the live object."""
 
-    def __init__(self, sim, config: cfg.Config, seed: int, algo: str = "dop"):
+    def __init__(self, sim, config: cfg.Config, seed: int, algo: str = "dop", params=None):
         seed = check_run(sim, config, seed, algo)
         spec = algorithms.get(algo)
+        if params is None:
+            params = spec.make_params()
+        elif spec.params_type is None or not isinstance(params, spec.params_type):
+            raise RefdopError(f"params of {algo} must be a {spec.params or 'None'}, got "
+                              f"{type(params).__name__}")
         for name, want in cfg.sim_options(sim.name, config).items():
             have = getattr(sim, {"reward": "reward_mode"}.get(name, name), want)
             if name == "obs_size":
@@ -102,8 +107,14 @@ class Run:
                                   f"{want!r}; build it with "
                                   "refdop.experiment.harness.make_sim(task, config)")
         self.sim, self.config, self.seed, self.algo = sim, config, seed, algo
+        self.params = params
         self.streams = make_streams(seed)
-        self.algorithm: Algorithm = spec.cls(sim, config, self.streams, state_keys(sim, config))
+        self.algorithm: Algorithm = spec.build(sim, config, params, self.streams,
+                                               state_keys(sim, config))
+
+    def config_dict(self) -> dict:
+        """The run's config as stored: Config's keys and the algorithm's own parameters."""
+        return algorithms.run_config(self.config, self.params)
 
     def _evaluate(self, policy, actor: str = "policy") -> dict:
         c = self.config
@@ -169,15 +180,19 @@ class History:
 
 
 def iterate_run(sim, config: cfg.Config, seed: int, algo: str = "dop",
-                tick: Callable[[], None] | None = None) -> Iterator[IterationRecord]:
+                tick: Callable[[], None] | None = None, params=None
+                ) -> Iterator[IterationRecord]:
     """The records of one run, one per iteration, as they are produced."""
-    return Run(sim, config, seed, algo).iterations(tick)
+    return Run(sim, config, seed, algo, params).iterations(tick)
 
 
 def run_algorithm(sim, config: cfg.Config, seed: int, algo: str = "dop",
-                  callback: Callable[[IterationRecord], None] | None = None) -> History:
-    """Run `algo` to the end; `callback(record)` is called after every iteration."""
-    run = Run(sim, config, seed, algo)
+                  callback: Callable[[IterationRecord], None] | None = None,
+                  params=None) -> History:
+    """Run `algo` to the end; `callback(record)` is called after every iteration.
+    `params`: the algorithm's own parameters (its registry entry's dataclass; default
+    values when None)."""
+    run = Run(sim, config, seed, algo, params)
     history = History(task=sim.name, algo=algo, seed=seed, config=config,
                       algorithm=run.algorithm)
     for rec in run.iterations():
@@ -193,12 +208,13 @@ def run_dop(sim, config: cfg.Config, seed: int,
     return run_algorithm(sim, config, seed, "dop", callback)
 
 
-def save_checkpoint(path: str, run: Run, config_dict: dict) -> bool:
+def save_checkpoint(path: str, run: Run) -> bool:
     """Save the run's network to `path` if its algorithm has one; True when saved."""
     net = run.algorithm.checkpoint()
     if net is None:
         return False
     from refdop.nn.checkpoint import save_checkpoint as save
 
-    save(path, net, config=config_dict, extra=dict(task=run.sim.name, seed=run.seed))
+    save(path, net, config=run.config_dict(),
+         extra=dict(task=run.sim.name, seed=run.seed, algo=run.algo))
     return True

@@ -175,16 +175,17 @@ def q_cache_bytes(c, A: int, space: float) -> int:
     return int(2 * min(QPolicy.MAX_CACHED, seen, space) * (8 * A + ROW_BYTES))
 
 
-def tree_bytes(c, sim, algo: str, space: float) -> int:
+def tree_bytes(c, sim, rule: str, space: float) -> int:
     """The search tree at capacity (every array is filled when allocated; old and new
     while it doubles), for at most min(state space, 1 + T I descents H (cand + 1))
-    nodes, cand = 1 for random-uct, else A; and the explored-state sets."""
+    nodes, cand = 1 for the 'one-random' candidate rule, else A; and the explored-state
+    sets."""
     from refdop.search import tree as T
 
     A = sim.n_actions
     probe = T.Tree(A, 64)
     per_node = sum(v.nbytes for v in vars(probe).values() if hasattr(v, "nbytes")) / 64
-    cand = 1 if algo == "random-uct" else A
+    cand = 1 if rule == "one-random" else A
     calls = c.T * c.iterations * c.descents * c.H
     cap, before = _grown(int(min(1 + calls * (cand + 1), space)), TREE_CAPACITY)
     generated = min(space, calls * (A + 1 + c.M * c.rollout_cap))
@@ -227,23 +228,28 @@ def estimate(config, sim, algo: str = "dop", runs: int = 1, learns: bool | None 
              ) -> Estimate:
     """The peak memory of `runs` runs of `algo` on `sim` with `config` (module docstring).
 
-    learns: whether the algorithm has a Q-network and a dataset; by default, whether its
-    registry class saves checkpoints (DOP does, the UCT baselines do not).
+    learns: whether the algorithm has a Q-network and a dataset; by default, what its
+    registry entry says (DOP does, the UCT baselines do not). The parts counted are the
+    ones its registry entry lists (AlgoSpec.memory); all of them for an unknown name.
     """
+    from refdop import algorithms
+
+    spec = algorithms.REGISTRY.get(algo)
     if learns is None:
-        from refdop import algorithms
-        learns = bool(algorithms.get(algo).cls.checkpoints)
+        learns = bool(spec.learns) if spec is not None else True
+    wanted = set(spec.memory) if spec is not None else set(algorithms.MEMORY_PARTS)
     c, A = config, sim.n_actions
     obs = math.prod(sim.obs_shape)
     S = math.prod(sim.state_shape) * sim.state_dtype.itemsize
     space = state_space(sim) or float("inf")
-    parts = {"tree": tree_bytes(c, sim, algo, space),
+    parts = {"tree": tree_bytes(c, sim, spec.rule if spec is not None else "", space),
              "evaluation": evaluation_bytes(c, obs, S, A, space, learns),
              "planner": planner_bytes(c, obs, A, space, learns)}
     if learns:
         parts["dataset"] = dataset_bytes(c, obs, S)
         parts["network"] = network_bytes(c, tuple(sim.obs_shape), A)
         parts["Q cache"] = q_cache_bytes(c, A, space)
+    parts = {k: v for k, v in parts.items() if k in wanted}
     return Estimate({k: int(v) for k, v in parts.items()}, runs=runs, config=config,
                     shape=(sim, algo, learns))
 

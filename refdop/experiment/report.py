@@ -66,11 +66,9 @@ def summary(task: str, algos: list[str], seeds: list[int], metrics: dict, config
         floor = np.mean([metrics[algos[0]][s][0]["random_policy_reward"] for s in seeds])
         lines.append(f"  {'random':>11}: cumulative reward {floor:.2f} for a uniformly random "
                      "policy on the same evaluation episodes")
-    if "dop" in final and "vanilla-uct" in final and final["vanilla-uct"] > 0:
-        lines.append(f"  DOP explored {1 - final['dop'] / final['vanilla-uct']:.0%} fewer "
-                     "states than vanilla-UCT (the paper reports ~45% on nav).")
-    if algos == ["dop"]:
-        lines.append("  Compare with the baselines, as in the paper's Fig. 3: "
-                     "--algo vanilla-uct,random-uct,dop")
+    if len(algos) == 1:
+        paper = ",".join(algorithms.paper_algos(task))
+        lines.append(f"  Compare with the algorithms of the paper's figure for {task}: "
+                     f"--algo {paper}")
     lines.append(f"  Results: {results_path}\n  Figure:  {figure_path}")
     return "\n".join(lines)

@@ -73,12 +73,15 @@ class _Ticker:
 
 class Sweep:
     def __init__(self, task: str, algos: list[str], config: cfg.Config, seeds: list[int],
-                 out: str, quiet: bool = False):
+                 out: str, quiet: bool = False, params: dict | None = None):
         self.task, self.algos, self.config, self.seeds, self.out = task, algos, config, seeds, out
         self.quiet = quiet
         self.dir = OutDir(out)
         self.results = ResultsFile(self.dir.file(RESULTS))
         self.conf_dict = cfg.to_dict(config)
+        #: each algorithm's own parameters, and its runs' stored config (Config + those)
+        self.params = {a: (params or {}).get(a) or algorithms.get(a).make_params() for a in algos}
+        self.run_configs = {a: algorithms.run_config(config, self.params[a]) for a in algos}
         self.metrics: dict[str, dict[int, list[dict]]] = {a: {} for a in algos}
         self.ident: dict | None = None
 
@@ -111,7 +114,7 @@ class Sweep:
         from refdop.nn.checkpoint import file_digest, record_digest
 
         path = self._checkpoint_path(run.seed)
-        if save_checkpoint(path, run, self.conf_dict):
+        if save_checkpoint(path, run):
             try:
                 digest = file_digest(path)
             except OSError as exc:
@@ -133,7 +136,7 @@ class Sweep:
     # --- the runs -------------------------------------------------------------------------
     def _stored(self, algo: str):
         """This algo's stored lines per seed, each checked against this sweep."""
-        stored = self.results.load(self.ident, keep=_slim)
+        stored = self.results.load(self.ident, keep=_slim, configs=self.run_configs)
         if self.results.dropped:
             self._note(f"{self.results.path}: dropped a torn last line (a write that was "
                        "interrupted); it is recomputed")
@@ -143,7 +146,7 @@ class Sweep:
         """All iterations stored and, for an algorithm that saves one, a sound checkpoint."""
         if len(rows) != self.config.iterations:
             return False
-        if not algorithms.get(algo).cls.checkpoints:
+        if not algorithms.get(algo).learns:
             return True
         from refdop.nn.checkpoint import verify_checkpoint
 
@@ -185,13 +188,13 @@ class Sweep:
         for i in range(1, I + 1):
             for s in seeds:
                 if i == 1:  # built when first needed: with I = 1, one run at a time
-                    runs[s] = Run(sim, self.config, s, algo)
+                    runs[s] = Run(sim, self.config, s, algo, self.params[algo])
                     gens[s] = runs[s].iterations(tick=ticker)
                     self.metrics[algo][s] = []
                 ticker.start(f"{algo} seed {s} iteration {i}")
                 rec = next(gens[s])
                 line = record_line(self.task, algo, s, i, rec.metrics, rec.timing,
-                                   self.conf_dict)
+                                   self.run_configs[algo])
                 self._secs[(algo, i)] = self._secs.get((algo, i), 0.0) + rec.timing["total"]
                 if i == I:  # before the last line, so a finished line implies its checkpoint
                     self._save_checkpoint(runs[s])

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from refdop import algorithms
 from refdop.errors import RefdopError
-from refdop.reproduce.grid import DEFAULT_SEEDS, PAPER_ALGOS, TASKS
+from refdop.reproduce.grid import DEFAULT_SEEDS, TASKS
 
 DEFAULT_OUT = "reproduction"
 
@@ -17,7 +18,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    grid = "; ".join(f"{t}: {', '.join(a)}" for t, a in PAPER_ALGOS.items())
+    grid = "; ".join(f"{t}: {', '.join(algorithms.paper_algos(t))}" for t in TASKS)
     p = _Parser(
         prog="python -m refdop.reproduce", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Reproduce the paper's experiments (Sec. 4): every (task, algorithm, seed) "

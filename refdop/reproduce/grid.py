@@ -1,9 +1,9 @@
 """The grid of the reproduction: which algorithms run on which task, with which config.
 
 The paper's figures (Sec. 4.2-4.4) compare six algorithms on nav and fetch, and DOP,
-vanilla-UCT and Q-CP on handover (Fig. 5), averaging 10 runs. An algorithm of the
-paper that is not in the registry yet is skipped, and the report says so; any other
-unknown name is an error. New algorithms join through the registry alone.
+vanilla-UCT and Q-CP on handover (Fig. 5), averaging 10 runs: the registry says which
+(AlgoSpec.tasks of the entries whose role is 'paper'). New algorithms join through
+the registry alone.
 """
 
 from __future__ import annotations
@@ -14,14 +14,7 @@ from refdop import algorithms
 from refdop import config as cfg
 from refdop.errors import RefdopError
 
-ALL_SIX = ("dop", "vanilla-uct", "random-uct", "qcp", "dqn", "td-search")
-#: task -> the algorithms of the paper's figure for it
-PAPER_ALGOS: dict[str, tuple[str, ...]] = {
-    "nav": ALL_SIX,
-    "fetch": ALL_SIX,
-    "handover": ("dop", "vanilla-uct", "qcp"),
-}
-TASKS = tuple(PAPER_ALGOS)
+TASKS = algorithms.TASKS
 #: the relative cost of one iteration of a task, for the order of the units only: measured
 #: with refdop.reproduce's units.jsonl, handover's physics is by far the slowest, nav's grid
 #: the fastest
@@ -31,7 +24,8 @@ DEFAULT_SEEDS = 10
 
 @dataclass(frozen=True)
 class Unit:
-    """One unit of work: one (task, algo, seed) run with its full config (a to_dict)."""
+    """One unit of work: one (task, algo, seed) run with its full config
+    (refdop.algorithms.run_config: Config's keys and the algorithm's own parameters)."""
 
     task: str
     algo: str
@@ -57,17 +51,28 @@ class Grid:
     tasks: tuple[str, ...]
     configs: dict[str, dict]
     algos: dict[str, tuple[str, ...]]
-    skipped: dict[str, tuple[str, ...]]
     seeds: tuple[int, ...]
     overrides: tuple[str, ...] = ()
+    #: algo -> its own parameters' assignments (from --set)
+    params: dict[str, tuple[str, ...]] = field(default_factory=dict, hash=False)
+
+    def run_config(self, task: str, algo: str) -> dict:
+        """The stored config of (task, algo)'s runs: the task's config and algo's params."""
+        spec = algorithms.get(algo)
+        return {**self.configs[task],
+                **(cfg.to_dict(spec.make_params(list(self.params.get(algo, ()))))
+                   if spec.params_type else {})}
 
     def units(self) -> list[Unit]:
         """Every unit, the longest first (the longest-processing-time rule), so that the
         sweep does not end on one long run while the other workers idle: tasks by
-        iterations times STEP_COST, and DOP, the costliest planner, first in its task."""
+        iterations times STEP_COST, and in each task the algorithms in registry order (the
+        method, the costliest planner, first)."""
         order = sorted(self.tasks, key=lambda t: -self.configs[t]["iterations"] * STEP_COST[t])
-        return [Unit(t, a, s, self.configs[t]) for t in order
-                for a in sorted(self.algos[t], key=lambda a: a != "dop") for s in self.seeds]
+        rank = {a: k for k, a in enumerate(algorithms.names())}
+        return [Unit(t, a, s, self.run_config(t, a)) for t in order
+                for a in sorted(self.algos[t], key=lambda a: rank.get(a, len(rank)))
+                for s in self.seeds]
 
 
 def _names(values: list[str] | None, what: str) -> list[str] | None:
@@ -95,7 +100,7 @@ def make_grid(tasks: list[str] | None = None, algos: list[str] | None = None,
               seeds: int = DEFAULT_SEEDS, first_seed: int = 0, sets: list[str] = (),
               iterations: int | None = None) -> Grid:
     """The validated grid. `algos` None = each task's paper set; given, every task runs
-    exactly those (paper algorithms missing from the registry are skipped)."""
+    exactly those."""
     tasks = _names(tasks, "tasks") or list(TASKS)
     for t in tasks:
         if t not in TASKS:
@@ -103,19 +108,20 @@ def make_grid(tasks: list[str] | None = None, algos: list[str] | None = None,
     asked = _names(algos, "algos")
     registered = set(algorithms.names())
     for a in asked or ():
-        if a not in registered and a not in ALL_SIX:
+        if a not in registered:
             raise RefdopError(f"unknown algo {a!r}; choose from {', '.join(algorithms.names())}")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise RefdopError(f"--seeds must be an integer >= 1, got {seeds!r}")
     if isinstance(first_seed, bool) or not isinstance(first_seed, int) or first_seed < 0:
         raise RefdopError(f"--seed must be an integer >= 0, got {first_seed!r}")
-    configs, run, skipped = {}, {}, {}
-    for t in tasks:
-        configs[t] = cfg.to_dict(task_config(t, list(sets), iterations))
-        wanted = asked if asked is not None else list(PAPER_ALGOS[t])
-        run[t] = tuple(a for a in wanted if a in registered)
-        skipped[t] = tuple(a for a in wanted if a not in registered)
+    run = {t: tuple(asked if asked is not None else algorithms.paper_algos(t)) for t in tasks}
+    everyone = [a for t in tasks for a in run[t]]
+    core, own = algorithms.split_sets(list(sets), list(dict.fromkeys(everyone)))
+    configs = {t: cfg.to_dict(task_config(t, core, iterations)) for t in tasks}
+    for a in own:  # validated once, here, so that a bad value is refused up front
+        algorithms.get(a).make_params(own[a])
     if not any(run.values()):
         raise RefdopError("no algorithm of the grid is registered; nothing to run")
-    return Grid(tuple(tasks), configs, run, skipped,
-                tuple(range(first_seed, first_seed + seeds)), tuple(sets))
+    return Grid(tuple(tasks), configs, run, tuple(range(first_seed, first_seed + seeds)),
+                tuple(sets),
+                {a: tuple(v) for a, v in own.items()})

@@ -71,7 +71,7 @@ class Reproduction:
                     os.remove(os.path.join(folder, name))
 
     def _checkpoints(self, algo: str) -> bool:
-        return bool(algorithms.get(algo).cls.checkpoints)
+        return bool(algorithms.get(algo).learns)
 
     def _dispatch(self) -> tuple[int, int]:
         stored = self.store.load()
@@ -119,13 +119,6 @@ class Reproduction:
 
     def _notes(self, stored: dict, runs: dict) -> list[str]:
         notes = []
-        skipped: dict[str, list[str]] = {}
-        for t, algos in self.grid.skipped.items():
-            for a in algos:
-                skipped.setdefault(a, []).append(t)
-        for a, tasks in skipped.items():
-            notes.append(f"`{a}` is not registered in this refdop (refdop.algorithms): "
-                         f"skipped on {', '.join(tasks)}.")
         for t in self.grid.tasks:
             for a in self.grid.algos[t]:
                 s = runs[t].get(a)

@@ -58,13 +58,13 @@ def _checkpoint_bytes(run, unit: Unit) -> bytes | None:
 
 def run_unit(unit: Unit) -> UnitResult:
     """Run `unit` to its last iteration and return its lines and checkpoint."""
-    from refdop import config as cfg
+    from refdop import algorithms
     from refdop.experiment.harness import Run, make_sim
     from refdop.storage.results import record_line
 
     t0, c0 = time.perf_counter(), time.process_time()
-    config = cfg.from_dict(unit.config)
-    run = Run(make_sim(unit.task, config), config, unit.seed, unit.algo)
+    config, params = algorithms.from_run_config(unit.algo, unit.config)
+    run = Run(make_sim(unit.task, config), config, unit.seed, unit.algo, params)
     lines = [record_line(unit.task, unit.algo, unit.seed, rec.iteration,
                          _normalised(rec.metrics), rec.timing, unit.config)
              for rec in run.iterations()]

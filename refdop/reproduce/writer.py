@@ -55,7 +55,7 @@ def _secs(s: float) -> str:
 
 def task_table(runs: dict[str, Series]) -> list[str]:
     """One row per algorithm: the final iteration, mean ± std over seeds."""
-    ref = runs.get("vanilla-uct")
+    ref = runs.get(algorithms.STATES_REFERENCE)
     ref_states = ref.final("states")[0] if ref is not None else math.nan
     rows = []
     for algo, s in runs.items():
@@ -67,7 +67,9 @@ def task_table(runs: dict[str, Series]) -> list[str]:
                      _pm(*states, digits=0), f"{ratio:.2f}" if math.isfinite(ratio) else NA,
                      _pm(*s.final("planner_states"), digits=1)])
     return _table(["algorithm", "seeds", "planner reward", "policy reward", "planner success",
-                   "explored states", "states / vanilla-UCT", "planner states per decision"],
+                   "explored states",
+                   f"states / {algorithms.label(algorithms.STATES_REFERENCE)}",
+                   "planner states per decision"],
                   rows)
 
 

@@ -102,13 +102,16 @@ class ResultsFile:
         self.path = path
         self.dropped = False
 
-    def load(self, expect: dict | None = None, keep: Callable[[dict], dict] | None = None
+    def load(self, expect: dict | None = None, keep: Callable[[dict], dict] | None = None,
+             configs: dict[str, dict] | None = None
              ) -> dict[tuple[str, str, int], dict[int, Stored]]:
         """Stored lines by (task, algo, seed) and iteration. Raises on a corrupt file.
 
         expect: a sweep identity (refdop.storage.outdir.identity); every line must have its
-        task, config and version. keep: what to keep of each line's metrics (None: all),
-        so that a long file does not fill the memory.
+        task, its config's shared keys and version. configs: algo -> the whole stored
+        config of its runs (the shared keys and its own parameters), checked for the
+        algorithms it names. keep: what to keep of each line's metrics (None: all), so
+        that a long file does not fill the memory.
 
         A last line without its newline is the trace of a write that was killed half
         way: it is completed when it parses, and cut off otherwise (`self.dropped`).
@@ -146,7 +149,7 @@ class ResultsFile:
             where = f"{self.path}:{lineno}"
             row = parse_line(line, where, iterations)
             if expect is not None:
-                self._check_identity(row, expect, where)
+                self._check_identity(row, expect, where, (configs or {}).get(row["algo"]))
             key = (row["task"], row["algo"], row["seed"])
             if row["iteration"] in runs.setdefault(key, {}):
                 raise RefdopError(f"{where}: duplicate iteration {row['iteration']} of {key}")
@@ -157,11 +160,14 @@ class ResultsFile:
         return runs
 
     @staticmethod
-    def _check_identity(row: dict, expect: dict, where: str) -> None:
+    def _check_identity(row: dict, expect: dict, where: str, whole: dict | None) -> None:
         if row["task"] != expect["task"]:
             raise RefdopError(f"{where}: a {row['task']} line in a {expect['task']} sweep; "
                               "choose another --out")
-        diff = first_difference(row["config"], expect["config"])
+        shared = {k: row["config"].get(k) for k in expect["config"]}
+        diff = first_difference(shared, expect["config"])
+        if not diff and whole is not None:
+            diff = first_difference(row["config"], whole)
         if diff:
             raise RefdopError(f"{where} was made with another config ({diff}); "
                               "choose another --out")
