@@ -48,6 +48,10 @@ own picture (checked over the whole lattice). `observe` is observe_u8 / 255.
 int64 `[5]`: `(ix, iy, iz, ip, iw)`, the lattice indices of the end-effector pose;
 `joint_angles(state)` gives q. `key(s) = (((ix*13 + iy)*12 + iz)*9 + ip)*9 + iw`.
 
+## Features (TD-search's linear Q, `feature_blocks`)
+One-hot of each pose component: x (15 values), y (13), z (12), pitch (9), yaw (9): 58
+features, 5 active.
+
 ## Rewards
 With d_t = |p - p_target| and d_o = |p - c_plant| (metres; c_plant is the centre of
 the plant's cylinder), r(s, a, s') = sum_k w_k c_k(s') over `reward_components`:
@@ -79,14 +83,15 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from PIL import Image, ImageDraw
 
-from refdop.errors import SimulatorError
 from sims import fetch_ik
-from sims.base import Simulator, batch_buffers
+from sims.base import Simulator, noisy_action, register_kernels
+from sims.errors import SimulatorError
 from sims.fetch_view import GRIPPER, VIEW, draw_arm, draw_scene, mapper
 
 ACTIONS = ("arm-up", "arm-down", "arm-forward", "arm-backward", "arm-right", "arm-left",
@@ -114,66 +119,85 @@ def _ik_table() -> tuple[np.ndarray, np.ndarray]:
     return q.reshape(*t.shape[:3], 7), err.reshape(t.shape[:3])
 
 
+class FetchConsts(NamedTuple):
+    """The constants of fetch's kernels (sims.base): the noise, the move table (`AXIS`,
+    `DELTA`), the lattice (`DIMS`, `ORIGIN`, `STEP`, `ANGLE_STEP`), the valid poses
+    valid bool [NX, NY, NZ, NP], the grasp point `goal` (x, y, z), the plant's centre,
+    the reward's scales and weights and the reach tolerance."""
+
+    noise: float
+    axis: np.ndarray
+    delta: np.ndarray
+    dims: np.ndarray
+    valid: np.ndarray
+    origin: np.ndarray
+    step: float
+    angle_step: float
+    goal: np.ndarray
+    centre: np.ndarray
+    scales: np.ndarray
+    weights: np.ndarray
+    reach_tol: float
+
+
 @njit(cache=True)
-def _reward_terminal(s, origin, step, angle_step, mid, goal, centre, scales, weights,
-                     reach_tol):
-    """(r, terminal) of pose s = (ix, iy, iz, ip, iw): the module docstring's table."""
+def fetch_components(c, s):
+    """(c_target, c_obstacle, c_pitch, c_yaw, d_t, |phi|, |psi|) of pose s = (ix, iy, iz,
+    ip, iw): the module docstring's reward table, and what the terminal test reads."""
     dt2 = 0.0
     do2 = 0.0
     for i in range(3):
-        p = origin[i] + step * s[i]
-        dt2 += (p - goal[i]) ** 2
-        do2 += (p - centre[i]) ** 2
+        p = c.origin[i] + c.step * s[i]
+        dt2 += (p - c.goal[i]) ** 2
+        do2 += (p - c.centre[i]) ** 2
     dt = math.sqrt(dt2)
-    phi = abs(s[3] - mid[0]) * angle_step  # |pitch|
-    psi = abs(s[4] - mid[1]) * angle_step  # |yaw|
-    r = (weights[0] / (1.0 + dt / scales[0]) + weights[1] * min(1.0, math.sqrt(do2) / scales[1])
-         + weights[2] / (1.0 + phi / angle_step) + weights[3] / (1.0 + psi / angle_step))
-    upright = phi <= 0.5 * angle_step and psi <= 0.5 * angle_step
-    return r, dt <= reach_tol and upright
+    phi = abs(s[3] - c.dims[3] // 2) * c.angle_step  # |pitch|
+    psi = abs(s[4] - c.dims[4] // 2) * c.angle_step  # |yaw|
+    return (1.0 / (1.0 + dt / c.scales[0]), min(1.0, math.sqrt(do2) / c.scales[1]),
+            1.0 / (1.0 + phi / c.angle_step), 1.0 / (1.0 + psi / c.angle_step), dt, phi, psi)
 
 
 @njit(cache=True)
-def _step_batch_kernel(states, actions, u, noise, axis, delta, dims, valid, origin, step,
-                       angle_step, goal, centre, scales, weights, reach_tol,
-                       out_states, out_rewards, out_terminal):
-    """Step K poses. states/out_states int64 [K, 5], actions int64 [K], u float64 [K, 2]
-    (noise draw, random action), valid bool [NX, NY, NZ, NP]; out_rewards float64 [K],
-    out_terminal bool [K]. (One loop body, no helper for the move: a call per row costs
-    about 3x the throughput here.)"""
-    n_actions = axis.shape[0]
-    mid = np.array([dims[3] // 2, dims[4] // 2])
-    for k in range(states.shape[0]):
-        a = actions[k]
-        if u[k, 0] < noise:
-            a = min(int(u[k, 1] * n_actions), n_actions - 1)
-        for i in range(5):
-            out_states[k, i] = states[k, i]
-        j = axis[a]
-        v = states[k, j] + delta[a]
-        if 0 <= v < dims[j]:
-            out_states[k, j] = v
-            if not valid[out_states[k, 0], out_states[k, 1], out_states[k, 2], out_states[k, 3]]:
-                out_states[k, j] = states[k, j]
-        out_rewards[k], out_terminal[k] = _reward_terminal(
-            out_states[k], origin, step, angle_step, mid, goal, centre, scales, weights,
-            reach_tol)
+def fetch_terminal(consts, state):
+    """The glass is reached upright: d_t <= reach_tol and |phi|, |psi| <= half a step."""
+    c = consts
+    s = state
+    _, _, _, _, dt, phi, psi = fetch_components(c, s)
+    return dt <= c.reach_tol and phi <= 0.5 * c.angle_step and psi <= 0.5 * c.angle_step
 
 
 @njit(cache=True)
-def _step_one(state, a, u0, u1, noise, axis, delta, dims, valid, origin, step, angle_step,
-              goal, centre, scales, weights, reach_tol):
-    """One transition, (s' int64 [5], r, terminal): `_step_batch_kernel` on one row, with
-    the arrays made here rather than in Python (a single step costs half as much)."""
-    states = np.empty((1, 5), np.int64)
-    states[0, :] = state
-    out = np.empty((1, 5), np.int64)
-    r = np.empty(1)
-    t = np.empty(1, np.bool_)
-    _step_batch_kernel(states, np.array([a]), np.array([[u0, u1]]), noise, axis, delta, dims,
-                       valid, origin, step, angle_step, goal, centre, scales, weights,
-                       reach_tol, out, r, t)
-    return out[0], r[0], t[0]
+def fetch_step(consts, state, a, u0, u1, out):
+    """One transition (module docstring) of pose state int64 [5] into out int64 [5]: the
+    executed action moves one lattice index, rejected (the arm stays) off the lattice or
+    onto an invalid pose. Returns (r = sum_k w_k c_k(s'), terminal)."""
+    c = consts
+    a = noisy_action(a, u0, u1, c.noise, c.axis.shape[0])
+    for i in range(5):
+        out[i] = state[i]
+    j = c.axis[a]
+    v = state[j] + c.delta[a]
+    if 0 <= v < c.dims[j]:
+        out[j] = v
+        if not c.valid[out[0], out[1], out[2], out[3]]:
+            out[j] = state[j]
+    ct, co, cp, cy, _, _, _ = fetch_components(c, out)
+    r = c.weights[0] * ct + c.weights[1] * co + c.weights[2] * cp + c.weights[3] * cy
+    return r, fetch_terminal(c, out)
+
+
+@njit(cache=True)
+def fetch_key(consts, state):
+    """key(s) = (((ix 13 + iy) 12 + iz) 9 + ip) 9 + iw: the mixed-radix number of s."""
+    c = consts
+    s = state
+    k = s[0]
+    for i in range(1, 5):
+        k = k * c.dims[i] + s[i]
+    return k
+
+
+register_kernels(FetchConsts, fetch_step, fetch_key, fetch_terminal)
 
 
 class Fetch(Simulator):
@@ -214,6 +238,20 @@ class Fetch(Simulator):
         draw_scene(ImageDraw.Draw(self._background), obs_size, self._panels, (60, 100, 170),
                    self.plant, self.target)
         self._pixels = self._pixel_tables(obs_size, rounded=True)
+        self._consts = FetchConsts(self.noise, AXIS, DELTA, DIMS, self.valid, ORIGIN, STEP,
+                                   ANGLE_STEP, self.target, self.centre, SCALES, WEIGHTS,
+                                   float(self.reach_tol))
+
+    def jit_kernels(self) -> FetchConsts:
+        return self._consts
+
+    @property
+    def n_states(self) -> int:
+        return int(self.valid.sum()) * int(DIMS[4])
+
+    def feature_blocks(self) -> list[tuple[str, int, int]]:
+        return [(n, j, int(d)) for j, (n, d) in enumerate(zip(("x", "y", "z", "pitch", "yaw"),
+                                                                DIMS, strict=True))]
 
     # --- the model ------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> np.ndarray:
@@ -242,55 +280,18 @@ class Fetch(Simulator):
             self._starts = full[~np.all(full == self.goal, axis=1)]
         return self._starts
 
-    def step(self, state, action, rng):
-        u = rng.random(2)  # the same draws as one row of step_batch's u
-        s, r, t = _step_one(np.asarray(state, np.int64), int(action), u[0], u[1], self.noise,
-                            AXIS, DELTA, DIMS, self.valid, ORIGIN, STEP, ANGLE_STEP, self.target,
-                            self.centre, SCALES, WEIGHTS, self.reach_tol)
-        return s, float(r), bool(t)
-
-    def step_batch(self, states, actions, rng):
-        states, actions, u, out_s, out_r, out_t = batch_buffers(states, actions, rng)
-        return self._kernel(states, actions, u, out_s, out_r, out_t)
-
-    def step_batch_uniforms(self, states, actions, u):
-        """`step_batch` with its random draws as an input: u float64 [K, 2] holds, per row,
-        the noise uniform (the action is replaced when u[k, 0] < noise) and the uniform
-        that picks the replacement, min(floor(u[k, 1] * 10), 9). step_batch draws u as
-        rng.random((K, 2)), step as rng.random(2). Returns (next_states int64 [K, 5],
-        rewards float64 [K], terminals bool [K])."""
-        states = np.ascontiguousarray(states, np.int64)
-        u = np.ascontiguousarray(u, np.float64)
-        if u.shape != (len(states), 2):
-            raise SimulatorError(f"u must have shape ({len(states)}, 2), got {u.shape}")
-        return self._kernel(states, np.ascontiguousarray(actions, np.int64), u,
-                            np.empty_like(states), np.empty(len(states)),
-                            np.empty(len(states), np.bool_))
-
-    def _kernel(self, states, actions, u, out_s, out_r, out_t):
-        _step_batch_kernel(states, actions, u, self.noise, AXIS, DELTA, DIMS, self.valid,
-                           ORIGIN, STEP, ANGLE_STEP, self.target, self.centre, SCALES, WEIGHTS,
-                           self.reach_tol, out_s, out_r, out_t)
-        return out_s, out_r, out_t
-
-    def is_terminal(self, state) -> bool:
-        dt = float(np.linalg.norm(self.position(state) - self.target))
-        half = ANGLE_STEP / 2
-        return dt <= self.reach_tol and abs(self.pitch(state)) <= half \
-            and abs(self.yaw(state)) <= half
-
     def reward_components(self, state) -> dict[str, float]:
-        """c_k(s) of the module docstring's reward table (plain Python, for tests/readers)."""
-        p = self.position(state)
-        return {"target": 1.0 / (1.0 + float(np.linalg.norm(p - self.target)) / SCALES[0]),
-                "obstacle": min(1.0, float(np.linalg.norm(p - self.centre)) / SCALES[1]),
-                "pitch": 1.0 / (1.0 + abs(self.pitch(state)) / ANGLE_STEP),
-                "yaw": 1.0 / (1.0 + abs(self.yaw(state)) / ANGLE_STEP)}
+        """c_k(s) of the module docstring's reward table (the kernel's `fetch_components`)."""
+        c = fetch_components(self._consts, np.asarray(state, np.int64))
+        return dict(zip(COMPONENTS, (float(x) for x in c[:4]), strict=True))
 
     def reward(self, state) -> float:
-        """r = sum_k w_k c_k(s), the weighted sum of `reward_components`."""
+        """r = sum_k w_k c_k(s), in the kernel's order."""
         c = self.reward_components(state)
-        return float(sum(w * c[n] for n, w in zip(COMPONENTS, WEIGHTS, strict=True)))
+        r = 0.0
+        for name, w in zip(COMPONENTS, WEIGHTS, strict=True):
+            r += w * c[name]
+        return r
 
     # --- the arm --------------------------------------------------------------------------
     def position(self, state) -> np.ndarray:
@@ -351,17 +352,6 @@ class Fetch(Simulator):
                     and 0 <= dist[tuple(nxt)] < here):
                 return a
         return 0
-
-    # --- identity -------------------------------------------------------------------------
-    def key(self, state) -> int:
-        return int(self.keys(np.asarray(state)[None])[0])
-
-    def keys(self, states):
-        s = np.asarray(states, np.int64)
-        k = s[:, 0]
-        for i in range(1, 5):
-            k = k * DIMS[i] + s[:, i]
-        return k
 
     # --- pictures -------------------------------------------------------------------------
     def _pixel_tables(self, size: int, rounded: bool) -> tuple[np.ndarray, ...]:

@@ -10,19 +10,20 @@ body-frame lattice: forward 0.10 + 0.04 f (f = 0..5), lateral -+0.10 + 0.04 (l -
 (l = 0..4, + is the robot's left), height 0.20 + 0.05 h (h = 0..5); `arm_angles`
 gives the arm's shoulder yaw, shoulder pitch and elbow angle (law of cosines).
 A human (radius 0.15 m) facing -x holds a ball (radius 0.04 m) 0.25 m in front of
-them at height level b. The human sways a little on a fixed schedule `SWAY`: every 3
-steps they move to the next of 8 offsets of at most one cell from their base cell, so
-their position is a function of the state's clock. pymunk carries the ball and its
-contact with the hands (`sims.handover_physics`): the ball rides with its holder, and
-a closed hand touching it (same height level, discs overlapping) takes it.
+them at height level b (the ball's centre at 0.20 + 0.05 b m). The human sways a
+little on a fixed schedule `SWAY`: every 3 steps they move to the next of 8 offsets
+of at most one cell from their base cell, so their position is a function of the
+state's clock. The ball rides with its holder, and a closed hand touching it (same
+height level, discs overlapping) takes it.
 
 A step: (1) the action (or its noisy replacement) moves the robot, if allowed;
 (2) the clock advances, so the human may sway; (3) while the human holds the ball,
-the cached pymunk space is restored from the new state (ball at the human's grip,
-hands at their poses, filters by height and open/closed) and queried for closed
-hands touching the ball; the first of right, left that does takes it; (4) the
-reward is computed on the new state. Nothing but the state carries over between
-steps, so a search can branch from any state.
+a closed hand in the ball's height layer whose disc overlaps the ball's takes it
+(dx^2 + dy^2 < (r_ball + r_hand)^2, strictly), right hand first; (4) the reward is
+computed on the new state. Nothing but the state carries over between steps, so a
+search can branch from any state. The step is one jitted kernel
+(sims.handover_model); sims.handover_physics states the contact rule in pymunk, the
+reference a test holds the kernel to.
 
 ## Action Space
 25 discrete actions, the paper's names in the paper's order:
@@ -90,9 +91,15 @@ Robot cell x in 2..8, y in 4..16, any heading; head centred and level; both hand
 open at the home pose (f, l, h) = (0, 2, 0); the human's base cell x in 13..16, y in
 7..13; the clock in 0..23; the ball's level b in 2..4; all uniform and independent.
 
+## Features (TD-search's linear Q, `feature_blocks`)
+One-hot of every one of the 18 state components (173 features, 18 active): the
+robot's pose (body cell, heading, head, both hands, hands open) and what its reward
+depends on besides (the ball's holder, the human's base cell, the clock, the ball's
+level).
+
 ## Episode End
 Termination: a robot hand holds the ball (holder != 0). No truncation inside the
-simulator.
+simulator. The state space (the key's 18 mixed-radix digits) cannot be enumerated.
 
 ## Arguments
 `noise` (default 0.05), `obs_size` (default 32).
@@ -101,14 +108,15 @@ simulator.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 from PIL import Image, ImageDraw
 
-from refdop.errors import SimulatorError
+from sims import handover_model as model
 from sims import handover_view as view
 from sims.base import Simulator
-from sims.handover_physics import BALL_RADIUS, HAND_RADIUS, BallContact
+from sims.errors import SimulatorError
 
 ACTIONS = ("body-noop", "body-forward", "body-backward", "body-turn-left", "body-turn-right",
            "head-up", "head-down", "head-right", "head-left",
@@ -120,6 +128,8 @@ ACTIONS = ("body-noop", "body-forward", "body-backward", "body-turn-left", "body
 (BX, BY, HEADING, PAN, TILT, RF, RL, RH, LF, LL, LH, R_OPEN, L_OPEN, HOLDER, HX, HY, CLOCK,
  BALL_LEVEL) = range(18)
 DIMS = (21, 21, 8, 5, 5, 6, 5, 6, 6, 5, 6, 2, 2, 3, 21, 21, 24, 6)
+STATE_NAMES = ("bx", "by", "heading", "pan", "tilt", "rf", "rl", "rh", "lf", "ll", "lh",
+               "r_open", "l_open", "holder", "hx", "hy", "clock", "b")
 CELL, ROOM, ROBOT_RADIUS = 0.1, 2.0, 0.15
 BODY_CELLS = (2, 18)  # the body centre stays 0.2 m from the walls
 MIN_HUMAN_DISTANCE = 0.45
@@ -128,6 +138,8 @@ DIRS = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
 SWAY = ((0, 0), (1, 0), (1, 1), (0, 1), (0, 0), (-1, 0), (-1, -1), (0, -1))
 SWAY_HOLD = 3  # steps per sway offset; the clock's period is 3 * 8 = 24
 BALL_AHEAD = -0.25  # the ball's x offset from the human (the human faces -x)
+BALL_Z0, BALL_DZ = 0.20, 0.05  # the ball's height at level 0, and per level
+BALL_RADIUS, HAND_RADIUS = 0.04, 0.03
 UPPER_ARM = FOREARM = 0.15
 SIDES = (-1, 1)  # right, left: the sign of the shoulder's lateral offset
 HANDS = ((RF, RL, RH), (LF, LL, LH))
@@ -163,7 +175,7 @@ def _reach_table() -> list:
 
 
 REACH = _reach_table()
-#: OFFSETS[side][f][l][h] = hand_offset(side, f, l, h), precomputed for `step`
+#: OFFSETS[side][f][l][h] = hand_offset(side, f, l, h), tabled for the kernels
 OFFSETS = [[[[hand_offset(j, f, l, h) for h in range(DIMS[RH])] for l in range(DIMS[RL])]
             for f in range(DIMS[RF])] for j in range(2)]
 #: per action: ("add", index, delta) bounded, ("wrap", index, delta), ("set", index, v),
@@ -173,24 +185,8 @@ EFFECTS = (("none",), ("move", 1), ("move", -1), ("wrap", HEADING, 1), ("wrap", 
            *[("add", hand[i], d) for hand in HANDS for i, d in ((2, 1), (2, -1), (1, 1),
                                                                  (1, -1), (0, 1), (0, -1))],
            ("set", R_OPEN, 1), ("set", L_OPEN, 1), ("set", R_OPEN, 0), ("set", L_OPEN, 0))
-
-
-def _body_ok(x: int, y: int, hx: int, hy: int) -> bool:
-    """The body at cell (x, y) is inside the room and clear of the human's base (hx, hy)."""
-    lo, hi = BODY_CELLS
-    return (lo <= x <= hi and lo <= y <= hi
-            and CELL * math.hypot(x - hx, y - hy) >= MIN_HUMAN_DISTANCE)
-
-
-def _in_reach(s: list, side: int) -> bool:
-    """The hand of `side` (0 right, 1 left) in state list s is within its arm's reach."""
-    f, l, h = HANDS[side]
-    return REACH[side][s[f]][s[l]][s[h]]
-
-
-def _weighted(components) -> float:
-    """r = sum_k w_k c_k over components in `COMPONENTS` order."""
-    return sum(w * c for w, c in zip(WEIGHTS, components, strict=True))
+# The kernels read the state by number: the layout above must be 0 .. 17 in this order.
+assert (BX, BALL_LEVEL, HOLDER, CLOCK) == (0, 17, 13, 16)
 
 
 class Handover(Simulator):
@@ -207,10 +203,14 @@ class Handover(Simulator):
             raise SimulatorError(f"obs_size must be an integer >= 8, got {obs_size!r}")
         self.noise = float(noise)
         self.state_shape = (len(DIMS),)
-        self.state_dtype = np.dtype(np.int64)
         self.obs_shape = (3, obs_size, obs_size)
-        self.contact = BallContact()
-        self._radix = np.cumprod((1,) + DIMS[:0:-1])[::-1].astype(np.int64)
+        self._consts = model.handover_consts(self.noise, sys.modules[__name__])
+
+    def jit_kernels(self) -> model.HandoverConsts:
+        return self._consts
+
+    def feature_blocks(self) -> list[tuple[str, int, int]]:
+        return [(n, j, d) for j, (n, d) in enumerate(zip(STATE_NAMES, DIMS, strict=True))]
 
     # --- the model ------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> np.ndarray:
@@ -221,92 +221,42 @@ class Handover(Simulator):
             s[i] = rng.integers(lo, hi)
         return s
 
-    def step(self, state, action, rng):
-        u0, u1 = rng.random(), rng.random()  # always two draws: one stream shape per step
-        return self.step_uniforms(state, action, u0, u1)
-
-    def step_batch_uniforms(self, states, actions, u):
-        """`step_batch` with its random draws as an input: u float64 [K, 2], row k the
-        (u0, u1) of `step_uniforms` for row k (step draws them as two rng.random()).
-        Returns (next_states int64 [K, 18], rewards float64 [K], terminals bool [K])."""
-        u = np.asarray(u, np.float64)
-        if u.shape != (len(states), 2):
-            raise SimulatorError(f"u must have shape ({len(states)}, 2), got {u.shape}")
-        out = [self.step_uniforms(s, int(a), float(v[0]), float(v[1]))
-               for s, a, v in zip(states, actions, u, strict=True)]
-        return (np.stack([o[0] for o in out]).reshape(-1, len(DIMS)),
-                np.array([o[1] for o in out], np.float64), np.array([o[2] for o in out], bool))
-
-    def step_uniforms(self, state, action, u0: float, u1: float):
-        """One transition with its two uniforms as inputs: the action is replaced by
-        min(floor(u1 * 25), 24) when u0 < noise. Returns (s' int64 [18], r, terminal)."""
-        a = min(int(u1 * len(ACTIONS)), len(ACTIONS) - 1) if u0 < self.noise else int(action)
-        s = np.asarray(state).tolist()
-        self._apply(s, EFFECTS[a])
-        s[CLOCK] = (s[CLOCK] + 1) % DIMS[CLOCK]
-        w = self._world(s)
-        if s[HOLDER] == 0:
-            hands = w["hands"]
-            right, left = self.contact.closed_touching(
-                w["ball"][:2], s[BALL_LEVEL], (hands[0][:2], hands[1][:2]), (s[RH], s[LH]),
-                (s[R_OPEN] == 0, s[L_OPEN] == 0))
-            if right or left:
-                s[HOLDER] = 1 if right else 2
-                w["ball"] = hands[s[HOLDER] - 1]
-        return np.array(s, np.int64), _weighted(self._components(s, w)), s[HOLDER] != 0
-
-    def _apply(self, s: list, effect) -> None:
-        """Apply one action's effect to s in place, or leave s as it is if rejected."""
-        kind = effect[0]
-        if kind == "set":
-            s[effect[1]] = effect[2]
-        elif kind == "wrap":
-            s[effect[1]] = (s[effect[1]] + effect[2]) % DIMS[effect[1]]
-        elif kind == "add":
-            i, v = effect[1], s[effect[1]] + effect[2]
-            if 0 <= v < DIMS[i]:
-                side = 0 if i in HANDS[0] else 1 if i in HANDS[1] else -1
-                old, s[i] = s[i], v
-                if side >= 0 and not _in_reach(s, side):
-                    s[i] = old
-        elif kind == "move":
-            dx, dy = DIRS[s[HEADING]]
-            x, y = s[BX] + effect[1] * dx, s[BY] + effect[1] * dy
-            if _body_ok(x, y, s[HX], s[HY]):
-                s[BX], s[BY] = x, y
-
-    def is_terminal(self, state) -> bool:
-        return int(state[HOLDER]) != 0
-
     def is_valid(self, state) -> bool:
         """Indices in range, body in the room and clear of the human, hands in reach."""
-        s = np.asarray(state).tolist()
-        return (all(0 <= v < d for v, d in zip(s, DIMS, strict=True))
-                and _body_ok(s[BX], s[BY], s[HX], s[HY]) and _in_reach(s, 0) and _in_reach(s, 1))
+        s, c = np.asarray(state, np.int64), self._consts
+        return bool(all(0 <= v < d for v, d in zip(s.tolist(), DIMS, strict=True))
+                    and model.body_ok(c, s[BX], s[BY], s[HX], s[HY])
+                    and model.in_reach(c, s, 0) and model.in_reach(c, s, 1))
 
-    # --- geometry -------------------------------------------------------------------------
+    # --- geometry ------------------------------------------------------------------------
     def human_position(self, state, clock: int | None = None) -> tuple[float, float]:
         """The human's (x, y) at `clock` (default: the state's): base cell + SWAY offset."""
-        c = int(state[CLOCK]) if clock is None else clock
-        dx, dy = SWAY[c // SWAY_HOLD]
-        return CELL * (int(state[HX]) + dx), CELL * (int(state[HY]) + dy)
+        s = np.array(state, np.int64)
+        if clock is not None:
+            s[CLOCK] = clock
+        return model.human(self._consts, s)
 
-    def _world(self, s) -> dict:
-        """World positions: robot (x, y, heading), hands [(x, y, z)] x 2 (right, left),
-        human (x, y), ball (x, y, z), the camera frame and its tilt."""
-        x, y, th = CELL * s[BX], CELL * s[BY], s[HEADING] * math.pi / 4
-        c, sn = math.cos(th), math.sin(th)
-        hands = []
-        for j in range(2):
-            f, l, z = OFFSETS[j][s[HANDS[j][0]]][s[HANDS[j][1]]][s[HANDS[j][2]]]
-            hands.append((x + c * f - sn * l, y + sn * f + c * l, z))
-        human = self.human_position(s)
-        holder = s[HOLDER]
-        ball = ((human[0] + BALL_AHEAD, human[1], 0.20 + 0.05 * s[BALL_LEVEL]) if holder == 0
-                else hands[holder - 1])
-        tau = TILT_STEP * s[TILT]
-        cam = view.camera(x, y, th + PAN_STEP * (s[PAN] - 2), tau)
-        return dict(robot=(x, y, th), hands=hands, human=human, ball=ball, camera=cam, tau=tau)
+    def world(self, state) -> dict:
+        """World positions, from the kernels: robot (x, y, heading angle), hands
+        [(x, y, z)] x 2 (right, left), human (x, y), ball (x, y, z), the camera frame and
+        its tilt."""
+        return self.worlds(np.asarray(state, np.int64)[None])[0]
+
+    def worlds(self, states) -> list[dict]:
+        """`world` of every row of states [K, 18], from one kernel call."""
+        s = np.ascontiguousarray(states, np.int64).reshape(-1, len(DIMS))
+        k = len(s)
+        hands, who, balls, cams = (np.empty((k, 2, 3)), np.empty((k, 2)), np.empty((k, 3)),
+                                   np.empty((k, 4, 3)))
+        model.geometry_batch(self._consts, s, hands, who, balls, cams)
+        out = []
+        for j, row in enumerate(s.tolist()):
+            out.append(dict(robot=(CELL * row[BX], CELL * row[BY], row[HEADING] * math.pi / 4),
+                            hands=[tuple(h) for h in hands[j].tolist()],
+                            human=tuple(who[j].tolist()), ball=tuple(balls[j].tolist()),
+                            camera=tuple(tuple(v) for v in cams[j].tolist()),
+                            tau=TILT_STEP * row[TILT]))
+        return out
 
     def arm_angles(self, state, side: int) -> tuple[float, float, float]:
         """(shoulder yaw, shoulder pitch, elbow) in radians of arm `side` (0 right, 1 left):
@@ -324,24 +274,17 @@ class Handover(Simulator):
 
     # --- reward ---------------------------------------------------------------------------
     def reward_components(self, state) -> dict[str, float]:
-        """c_k(s) of the module docstring's reward table."""
-        s = np.asarray(state).tolist()
-        return dict(zip(COMPONENTS, self._components(s, self._world(s)), strict=True))
-
-    def _components(self, s: list, w: dict) -> tuple[float, ...]:
-        """The components in `COMPONENTS` order, from the state list and its `_world`."""
-        ball, (x, y, _) = w["ball"], w["robot"]
-        near_r, near_l = (1.0 / (1.0 + math.dist(h, ball) / SCALES[1]) for h in w["hands"])
-        xn, yn, depth = view.project(w["camera"], ball)
-        return (1.0 / (1.0 + math.hypot(ball[0] - x, ball[1] - y) / SCALES[0]), near_l, near_r,
-                1.0 / (1.0 + math.hypot(xn, yn)) if depth > view.NEAR else 0.0,
-                1.0 if s[HOLDER] == 2 else s[L_OPEN] * near_l,
-                1.0 if s[HOLDER] == 1 else s[R_OPEN] * near_r)
+        """c_k(s) of the module docstring's reward table (the kernel's `components`)."""
+        k = model.components(self._consts, np.ascontiguousarray(state, np.int64))
+        return dict(zip(COMPONENTS, (float(v) for v in k), strict=True))
 
     def reward(self, state) -> float:
-        """r = sum_k w_k c_k(s), the weighted sum of `reward_components`."""
-        s = np.asarray(state).tolist()
-        return _weighted(self._components(s, self._world(s)))
+        """r = sum_k w_k c_k(s), in the kernel's order."""
+        k = model.components(self._consts, np.ascontiguousarray(state, np.int64))
+        r = 0.0
+        for w, v in zip(WEIGHTS, k, strict=True):
+            r += w * v
+        return r
 
     # --- a scripted policy ------------------------------------------------------------------
     def expert_action(self, state) -> int:
@@ -377,16 +320,9 @@ class Handover(Simulator):
                     return base + up + (0 if want_i > s[i] else 1)
         return 0
 
-    # --- identity -------------------------------------------------------------------------
-    def key(self, state) -> int:
-        return int(np.asarray(state, np.int64) @ self._radix)
-
-    def keys(self, states):
-        return np.asarray(states, np.int64) @ self._radix
-
     # --- pictures -------------------------------------------------------------------------
-    def _draw_camera(self, s, size: int) -> Image.Image:
-        w = self._world(s)
+    def _draw_camera(self, s, size: int, w: dict | None = None) -> Image.Image:
+        w = self.world(s) if w is None else w
         img = Image.new("RGB", (size, size))
         view.draw_view(ImageDraw.Draw(img), size, w["camera"], w["tau"], w["human"], w["ball"],
                        w["hands"], (s[R_OPEN] == 0, s[L_OPEN] == 0), s[HOLDER], BALL_RADIUS,
@@ -394,14 +330,22 @@ class Handover(Simulator):
         return img
 
     def observe_u8(self, state) -> np.ndarray:
-        s = np.asarray(state).tolist()
-        return np.ascontiguousarray(
-            np.asarray(self._draw_camera(s, self.obs_shape[1]), np.uint8).transpose(2, 0, 1))
+        return self.observe_batch_u8(np.asarray(state)[None])[0]
+
+    def observe_batch_u8(self, states) -> np.ndarray:
+        """The pictures of states [K, 18], uint8 [K, 3, S, S], their geometry from one
+        kernel call."""
+        states = np.asarray(states, np.int64)
+        out = np.empty((len(states), *self.obs_shape), np.uint8)
+        for k, (s, w) in enumerate(zip(states.tolist(), self.worlds(states), strict=True)):
+            img = self._draw_camera(s, self.obs_shape[1], w)
+            out[k] = np.asarray(img, np.uint8).transpose(2, 0, 1)
+        return out
 
     def render_rgb(self, state, size: int = 256) -> np.ndarray:
         """The top-down map and the robot's camera side by side, with the reward."""
         s = np.asarray(state).tolist()
-        w = self._world(s)
+        w = self.world(state)
         img = Image.new("RGB", (2 * size, size + 20), (245, 245, 240))
         draw = ImageDraw.Draw(img)
         x, y, th = w["robot"]

@@ -1,4 +1,8 @@
-"""The handover's ball and its contact with the robot's hands, in pymunk.
+"""The handover's contact rule in pymunk: the reference the jitted model is held to.
+
+sims.handover_model decides "a closed hand touching the ball takes it" with its own
+inequality; tests/test_handover.py holds every such decision to what pymunk's
+collision engine says here, on random states and on discs that exactly touch.
 
 The world is seen from above (x, y); heights are discrete layers (the hand lattice's
 height levels). pymunk holds one prebuilt `Space`, built once per simulator, with
@@ -25,8 +29,8 @@ from __future__ import annotations
 
 import pymunk
 
-BALL_RADIUS = 0.04
-HAND_RADIUS = 0.03
+from sims.handover import BALL_RADIUS, HAND_RADIUS
+
 #: the index of each hand in `closed_touching`'s arguments and results
 RIGHT, LEFT = 0, 1
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import math
 
+from numba import njit
+
 HEAD_Z = 0.55
 FOV = math.radians(90.0)
 TAN_HALF = math.tan(FOV / 2)
@@ -31,21 +33,33 @@ HUMAN, BALL = (50, 80, 200), (220, 40, 40)
 HANDS = ((40, 190, 60), (235, 200, 30))  # right, left
 
 
-def camera(x: float, y: float, yaw: float, tau: float):
-    """The camera's (centre, forward, right, up) for a robot at (x, y)."""
-    cy, sy, ct, st = math.cos(yaw), math.sin(yaw), math.cos(tau), math.sin(tau)
-    return ((x, y, HEAD_Z), (cy * ct, sy * ct, -st), (sy, -cy, 0.0), (cy * st, sy * st, ct))
+@njit(cache=True)
+def camera_frame(x, y, cy, sy, ct, st, head_z):
+    """The camera's (centre, forward, right, up) for a robot at (x, y), with cy, sy the
+    cosine and sine of its yaw and ct, st those of its tilt."""
+    return ((x, y, head_z), (cy * ct, sy * ct, -st), (sy, -cy, 0.0), (cy * st, sy * st, ct))
 
 
-def project(cam, p) -> tuple[float, float, float]:
-    """(x_n, y_n, depth) of world point p (module docstring); x_n = y_n = 0 if unseen."""
-    (cx, cy, cz), f, r, u = cam
-    vx, vy, vz = p[0] - cx, p[1] - cy, p[2] - cz
+@njit(cache=True)
+def project(cam, p, tan_half, near):
+    """(x_n, y_n, depth) of world point p (module docstring); x_n = y_n = 0 if unseen.
+    The reward's camera term and the picture both project through it."""
+    c, f, r, u = cam
+    vx, vy, vz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
     d = vx * f[0] + vy * f[1] + vz * f[2]
-    if d <= NEAR:
+    if d <= near:
         return 0.0, 0.0, d
-    k = 1.0 / (d * TAN_HALF)
+    k = 1.0 / (d * tan_half)
     return (vx * r[0] + vy * r[1]) * k, (vx * u[0] + vy * u[1] + vz * u[2]) * k, d
+
+
+#: the same function, called from Python without the dispatcher (the picture's dozen
+#: projections would otherwise cost more than drawing it)
+_project_py = getattr(project, "py_func", project)
+
+
+def _project(cam, p):
+    return _project_py(cam, p, TAN_HALF, NEAR)
 
 
 def draw_view(draw, size: int, cam, tau: float, human, ball, hands, closed,
@@ -64,27 +78,27 @@ def draw_view(draw, size: int, cam, tau: float, human, ball, hands, closed,
     # the human: a box of width 2 HUMAN_RADIUS facing the camera, clipped at the near plane
     _, f, r, _ = cam
     hx, hy = human
-    _, _, d_feet = project(cam, (hx, hy, 0.0))
+    _, _, d_feet = _project(cam, (hx, hy, 0.0))
     if d_feet > 2 * NEAR:  # depth at height z is d_feet + z f_z: keep it above 2 NEAR
         top = HUMAN_HEIGHT if f[2] > -1e-9 else min(HUMAN_HEIGHT, (d_feet - 2 * NEAR) / -f[2])
         corners = []
         for z, sides in ((0.0, (-1, 1)), (top, (1, -1))):
             for sgn in sides:
-                xn, yn, _ = project(cam, (hx + sgn * HUMAN_RADIUS * r[0],
+                xn, yn, _ = _project(cam, (hx + sgn * HUMAN_RADIUS * r[0],
                                           hy + sgn * HUMAN_RADIUS * r[1], z))
                 corners.append(px(xn, yn))
         items.append((d_feet, "poly", corners, HUMAN))
         if holder == 0:
-            xn, yn, d = project(cam, (hx, hy, 1.1))
-            bx, by, bd = project(cam, ball)
+            xn, yn, d = _project(cam, (hx, hy, 1.1))
+            bx, by, bd = _project(cam, ball)
             if d > NEAR and bd > NEAR:
                 items.append((d, "line", (*px(xn, yn), *px(bx, by)), HUMAN))
-    xn, yn, d = project(cam, ball)
+    xn, yn, d = _project(cam, ball)
     if d > NEAR:
         items.append((d, "disc", (*px(xn, yn), max(1.0, half * ball_radius / (d * TAN_HALF))),
                       BALL))
     for j in range(2):
-        xn, yn, d = project(cam, hands[j])
+        xn, yn, d = _project(cam, hands[j])
         if d > NEAR:
             rad = max(2.0, half * hand_radius / (d * TAN_HALF))  # >= 2 px: ring != disc
             items.append((d, "disc" if closed[j] else "ring", (*px(xn, yn), rad), HANDS[j]))

@@ -41,6 +41,11 @@ target. `observe_u8` is the same picture as uint8; `observe == observe_u8 / 255`
 ## State
 int64 `[6]`: `(p0, p1, p2, g0, g1, g2)`, the squares of the robots and of their
 targets, square = 4 * row + col. `key(s) = sum_j p_j 16^j + 4096 sum_j g_j 16^j`.
+With the simulator's fixed targets, 16 * 15 * 14 = 3,360 states (`all_states`).
+
+## Features (TD-search's linear Q, `feature_blocks`)
+One-hot (robot, cell): three blocks of 16, on p0, p1, p2 (48 features, 3 active). The
+targets are fixed by the simulator, so they carry no information and get no block.
 
 ## Rewards
 With `D(s) = sum_j |row(p_j) - row(g_j)| + |col(p_j) - col(g_j)|` the sum of the
@@ -77,12 +82,14 @@ Q-network 4x faster than 32 and learn as well, PAPER_NOTES.md), `reward`
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 from PIL import Image, ImageDraw
 
-from refdop.errors import SimulatorError
-from sims.base import Simulator, batch_buffers
+from sims.base import Simulator, noisy_action, register_kernels
+from sims.errors import SimulatorError
 
 N_ROBOTS = 3
 SIDE = 4
@@ -93,9 +100,19 @@ OBS_COLOURS = ((255, 0, 0), (0, 255, 0), (0, 0, 255))  # robot j: pure channel j
 COLOURS = ((220, 50, 47), (38, 160, 60), (38, 110, 220))  # red, green, blue for people
 
 
-# The kernels hard-code the 4x4 grid (// 4, % 4, // 5, % 5 by literals) rather than
-# reading SIDE: constant divisors compile to shifts and multiplies, and cached kernels
-# must not read module globals.
+class NavConsts(NamedTuple):
+    """The constants of nav's kernels (sims.base): the noise, the number of joint
+    actions (125) and the reward reading (`inverse`: 1 / (1 + D), else 1 - D / 18)."""
+
+    noise: float
+    n_actions: int
+    inverse: bool
+
+
+# The kernels hard-code the 4x4 grid and the three robots (// 4, % 4, // 5, % 5 by
+# literals, one local per robot) rather than reading SIDE: constant divisors compile
+# to shifts and multiplies, cached kernels must not read module globals, and a
+# scratch array per step would cost an allocation.
 
 
 @njit(cache=True)
@@ -114,63 +131,37 @@ def _moved(cell, m):
 
 
 @njit(cache=True)
-def _resolve(p, d):
-    """Revert proposals d (in place) until no two robots share or swap squares.
+def _in_conflict(d, p, dj, pj, dk, pk):
+    """Whether a robot at p proposing d conflicts with the other two: it proposes a
+    square another proposes, or it would swap squares with one."""
+    return d == dj or d == dk or (d == pj and dj == p) or (d == pk and dk == p)
 
-    Each round finds every robot in a conflict (it proposes a square another robot
-    proposes, or it would swap squares with another robot) and reverts all of them at
-    once, so no robot index has priority; a robot that reverts keeps its square, which
-    may put a new conflict on a robot moving onto it, so rounds repeat until none is
-    left (at most n rounds: every round reverts at least one robot for good).
-    """
-    n = p.shape[0]
+
+@njit(cache=True)
+def resolve(p0, p1, p2, d0, d1, d2):
+    """The squares after the collision rules (module docstring): in rounds, every robot
+    in a conflict goes back to its square, all at once, until none is left. A robot
+    that goes back keeps its square, which may put the next round's conflict on a
+    robot moving onto it; each round moves at least one robot back for good, so at
+    most three rounds change anything. No robot index has priority."""
     while True:
-        conflict = 0  # bit i: robot i is in a conflict this round
-        for i in range(n):
-            for j in range(i + 1, n):
-                share = d[i] == d[j]
-                swap = d[i] == p[j] and d[j] == p[i]
-                if share or swap:
-                    conflict |= (1 << i) | (1 << j)
-        moved_back = False
-        for i in range(n):
-            if conflict >> i & 1 and d[i] != p[i]:
-                d[i] = p[i]
-                moved_back = True
-        if not moved_back:
-            return
+        c0 = d0 != p0 and _in_conflict(d0, p0, d1, p1, d2, p2)
+        c1 = d1 != p1 and _in_conflict(d1, p1, d0, p0, d2, p2)
+        c2 = d2 != p2 and _in_conflict(d2, p2, d0, p0, d1, p1)
+        if not (c0 or c1 or c2):
+            return d0, d1, d2
+        if c0:
+            d0 = p0
+        if c1:
+            d1 = p1
+        if c2:
+            d2 = p2
 
 
 @njit(cache=True)
-def _distance_sum(s):
-    """D(s): sum over robots of the Manhattan distance to the robot's target."""
-    n = s.shape[0] // 2
-    total = 0
-    for j in range(n):
-        p, g = s[j], s[n + j]
-        total += abs(p // 4 - g // 4) + abs(p % 4 - g % 4)
-    return total
-
-
-@njit(cache=True)
-def _step_into(state, a, u0, u1, noise, n_actions, p, d, out):
-    """One transition of `state` int64 [6] under joint action a into `out` int64 [6].
-
-    u0, u1 are uniforms (noise draw, random action); p, d int64 [3] are scratch.
-    Returns D(s'), the distance sum of the new state.
-    """
-    n = state.shape[0] // 2
-    if u0 < noise:
-        a = min(int(u1 * n_actions), n_actions - 1)
-    for j in range(n):  # robot j's move is the j-th base-5 digit of a
-        p[j] = state[j]
-        d[j] = _moved(p[j], a % 5)
-        a //= 5
-    _resolve(p, d)
-    for j in range(n):
-        out[j] = d[j]
-        out[n + j] = state[n + j]
-    return _distance_sum(out)
+def distance(p, g):
+    """|row(p) - row(g)| + |col(p) - col(g)|: one robot's shortest path to its target."""
+    return abs(p // 4 - g // 4) + abs(p % 4 - g % 4)
 
 
 @njit(cache=True)
@@ -180,27 +171,33 @@ def reward_of_distance(dist, inverse):
 
 
 @njit(cache=True)
-def _step_batch_kernel(states, actions, u, noise, n_actions,
-                       out_states, out_rewards, out_terminal, inverse=False):
-    """Step K states at once. states/out_states int64 [K, 6], actions int64 [K],
-    u float64 [K, 2] uniforms (noise draw, random action), out_rewards float64 [K],
-    out_terminal bool [K]; `inverse` picks the reward reading."""
-    n = states.shape[1] // 2
-    p = np.empty(n, np.int64)
-    d = np.empty(n, np.int64)
-    for k in range(states.shape[0]):
-        dist = _step_into(states[k], actions[k], u[k, 0], u[k, 1], noise, n_actions, p, d,
-                          out_states[k])
-        out_rewards[k] = reward_of_distance(dist, inverse)
-        out_terminal[k] = dist == 0
+def nav_step(consts, state, a, u0, u1, out):
+    """One transition (module docstring) of state int64 [6] into out int64 [6]; robot j
+    moves by the j-th base-5 digit of the executed joint action. Returns (r, terminal)."""
+    a = noisy_action(a, u0, u1, consts.noise, consts.n_actions)
+    p0, p1, p2 = state[0], state[1], state[2]
+    d0, d1, d2 = resolve(p0, p1, p2, _moved(p0, a % 5), _moved(p1, a // 5 % 5),
+                         _moved(p2, a // 25 % 5))
+    out[0], out[1], out[2] = d0, d1, d2
+    out[3], out[4], out[5] = state[3], state[4], state[5]
+    dist = distance(d0, state[3]) + distance(d1, state[4]) + distance(d2, state[5])
+    return reward_of_distance(dist, consts.inverse), dist == 0
 
 
 @njit(cache=True)
-def _keys_kernel(states, out):
-    """key(s) = sum_j p_j 16^j + 4096 sum_j g_j 16^j for states int64 [K, 6] -> out [K]."""
-    for k in range(states.shape[0]):
-        s = states[k]
-        out[k] = s[0] + 16 * s[1] + 256 * s[2] + 4096 * (s[3] + 16 * s[4] + 256 * s[5])
+def nav_key(consts, state):
+    """key(s) = sum_j p_j 16^j + 4096 sum_j g_j 16^j."""
+    return (state[0] + 16 * state[1] + 256 * state[2]
+            + 4096 * (state[3] + 16 * state[4] + 256 * state[5]))
+
+
+@njit(cache=True)
+def nav_terminal(consts, state):
+    """Every robot is on its target."""
+    return state[0] == state[3] and state[1] == state[4] and state[2] == state[5]
+
+
+register_kernels(NavConsts, nav_step, nav_key, nav_terminal)
 
 
 def action_name(a: int) -> str:
@@ -222,17 +219,20 @@ class Nav(Simulator):
             raise SimulatorError(f"noise must be a number in [0, 1], got {noise!r}")
         if len(set(targets)) != N_ROBOTS or not all(0 <= g < SIDE * SIDE for g in targets):
             raise SimulatorError(f"targets must be {N_ROBOTS} distinct squares in [0, 15], "
-                             f"got {targets!r}")
+                                 f"got {targets!r}")
         if obs_size < SIDE or obs_size % SIDE:
             raise SimulatorError(f"obs_size must be a positive multiple of 4, got {obs_size!r}")
         self.noise = float(noise)
         self.targets = np.array(targets, np.int64)
         self.action_names = tuple(action_name(a) for a in range(5 ** N_ROBOTS))
         self.state_shape = (2 * N_ROBOTS,)
-        self.state_dtype = np.dtype(np.int64)
         self.obs_shape = (3, obs_size, obs_size)
+        self._consts = NavConsts(self.noise, len(self.action_names), reward == "inverse")
         self._cell = obs_size // SIDE
         self._background = self._draw_targets()
+
+    def jit_kernels(self) -> NavConsts:
+        return self._consts
 
     # --- the model ------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator) -> np.ndarray:
@@ -240,6 +240,15 @@ class Nav(Simulator):
             p = rng.choice(SIDE * SIDE, size=N_ROBOTS, replace=False).astype(np.int64)
             if not np.array_equal(p, self.targets):
                 return np.concatenate([p, self.targets])
+
+    def reward(self, state) -> float:
+        """r(s) of the module docstring, for a state reached by a step."""
+        return float(reward_of_distance(distance_sum(state), self.reward_mode == "inverse"))
+
+    # --- the state space ------------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        return 16 * 15 * 14
 
     def all_states(self) -> np.ndarray:
         """Every placement of the robots on three distinct squares with this simulator's
@@ -255,47 +264,8 @@ class Nav(Simulator):
         s = self.all_states()
         return s[~np.all(s[:, :N_ROBOTS] == self.targets, axis=1)]
 
-    def step(self, state, action, rng):
-        s, r, t = self.step_batch(state[None], np.array([action], np.int64), rng)
-        return s[0], float(r[0]), bool(t[0])
-
-    def step_batch(self, states, actions, rng):
-        states, actions, u, out_s, out_r, out_t = batch_buffers(states, actions, rng)
-        _step_batch_kernel(states, actions, u, self.noise, self.n_actions, out_s, out_r, out_t,
-                           self.reward_mode == "inverse")
-        return out_s, out_r, out_t
-
-    def step_batch_uniforms(self, states, actions, u):
-        """`step_batch` with its random draws as an input: u float64 [K, 2] holds, per row,
-        the noise uniform (the action is replaced when u[k, 0] < noise) and the uniform
-        that picks the replacement, min(floor(u[k, 1] * 125), 124). step_batch draws u
-        as rng.random((K, 2)). Returns (next_states int64 [K, 6], rewards float64 [K],
-        terminals bool [K])."""
-        states = np.ascontiguousarray(states, np.int64)
-        u = np.ascontiguousarray(u, np.float64)
-        if u.shape != (len(states), 2):
-            raise SimulatorError(f"u must have shape ({len(states)}, 2), got {u.shape}")
-        out_s, out_r, out_t = (np.empty_like(states), np.empty(len(states)),
-                               np.empty(len(states), np.bool_))
-        _step_batch_kernel(states, np.ascontiguousarray(actions, np.int64), u, self.noise,
-                           self.n_actions, out_s, out_r, out_t, self.reward_mode == "inverse")
-        return out_s, out_r, out_t
-
-    def is_terminal(self, state) -> bool:
-        return bool(np.array_equal(state[:N_ROBOTS], state[N_ROBOTS:]))
-
-    def reward(self, state) -> float:
-        """r(s) of the module docstring, for a state reached by a step."""
-        return float(reward_of_distance(distance_sum(state), self.reward_mode == "inverse"))
-
-    # --- identity -------------------------------------------------------------------------
-    def key(self, state) -> int:
-        return int(self.keys(np.asarray(state)[None])[0])
-
-    def keys(self, states):
-        out = np.empty(len(states), np.int64)
-        _keys_kernel(np.ascontiguousarray(states, np.int64), out)
-        return out
+    def feature_blocks(self) -> list[tuple[str, int, int]]:
+        return [(f"robot {j} cell", j, SIDE * SIDE) for j in range(N_ROBOTS)]
 
     # --- pictures -------------------------------------------------------------------------
     def _box(self, cell: int, inset: int) -> tuple[int, int, int, int]:

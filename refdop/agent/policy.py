@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from refdop.search import tree as T
 from refdop.nn.images import to_float_obs
+from refdop.search import tree as T
 
 
 class RandomPolicy:
@@ -113,22 +113,13 @@ class TreePolicy:
 
     def act(self, states, rng):
         tr = self.search.tree
-        keys = np.ascontiguousarray(self.search.lookup_fn(states), np.int64)
+        keys = np.ascontiguousarray(self.search.sim.keys(states), np.int64)
         out = np.empty(len(keys), np.int64)
-        T.greedy_actions(keys, tr.tt_keys, tr.tt_nodes, tr.eta, tr.edge_value_sum, out)
+        T.greedy_actions(tr.kernel_arrays(), keys, out)
         # Draw for every state, seen or not, so that the rng stream does not depend on
         # what the tree has seen.
         fallback = rng.integers(0, tr.n_actions, len(keys))
         return np.where(out >= 0, out, fallback).astype(np.int64)
-
-    def table(self) -> tuple[np.ndarray, np.ndarray]:
-        """(keys int64 [n], actions int64 [n]): the greedy action of every tree state that
-        has one, i.e. this policy wherever it does not fall back to a random action."""
-        tr = self.search.tree
-        keys = np.ascontiguousarray(tr.node_key[: tr.n_nodes], np.int64)
-        out = np.empty(len(keys), np.int64)
-        T.greedy_actions(keys, tr.tt_keys, tr.tt_nodes, tr.eta, tr.edge_value_sum, out)
-        return keys[out >= 0], out[out >= 0]
 
 
 class EpsilonGreedy:

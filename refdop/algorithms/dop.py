@@ -33,13 +33,12 @@ import importlib
 
 from refdop import config as cfg
 from refdop.agent.dataset import Dataset
-from refdop.agent.planner import FastSearchPlanner, SearchPlanner
-from refdop.agent.policy import CachedObserver, EpsilonGreedy, QPolicy, RandomPolicy
-from refdop.algorithms.base import Algorithm, Rollout, state_keys
+from refdop.agent.planner import SearchPlanner
+from refdop.agent.policy import CachedObserver, QPolicy, RandomPolicy
+from refdop.algorithms.base import Algorithm, Rollout
 from refdop.nn import Adam, QNetwork
 from refdop.nn.train import q_update
-from refdop.search import Search, SearchParams, Transitions
-from refdop.search.sim_kernels import planning_kernels
+from refdop.search import QRows, Search, SearchParams, Transitions
 
 
 class DOPLearner:
@@ -67,9 +66,11 @@ class DOPLearner:
         return self.live.q(states)
 
     def rollout(self) -> Rollout:
-        if isinstance(self.previous, QPolicy):
-            return Rollout("q", self.previous.q)
-        return Rollout("random")
+        """pi^{i-1} for the roll-outs. With one UPDATE per iteration Q_theta and pi^{i-1}
+        have the same weights: the roll-out reads the search's own Q rows (q_fn)."""
+        if not isinstance(self.previous, QPolicy):
+            return Rollout("random")
+        return Rollout("q", self.q_fn if self.config.update == "iteration" else self.previous.q)
 
     def aggregate(self, batch: Transitions) -> None:
         """Alg. 1 line 3: D^{0:i} <- D^i U D^{0:i-1}."""
@@ -102,15 +103,15 @@ class DOPLearner:
         return self.previous
 
     def planning(self):
-        """(q_fn, greedy policy) of pi^i for a planner, with a Q-row cache of their own: a
-        shared cache would change which batch computes a row, and so the training's bits.
+        """(q_fn, Rollout) of pi^i for a planner, with a Q-row cache of their own: a shared
+        cache would change which batch computes a row, and so the training's bits.
         Images are cached across iterations (they do not change when Q does)."""
         if not isinstance(self.previous, QPolicy):
-            return None, self.previous
+            return None, Rollout("random")
         if not hasattr(self, "_observer"):
             self._observer = CachedObserver(self.sim)
         policy = QPolicy(self.previous.net, self.sim, observe=self._observer)
-        return policy.q, policy
+        return policy.q, Rollout("q", policy.q)
 
     def counters(self) -> dict:
         return dict(dataset=len(self.data), loss=self.loss, updates=self.updates)
@@ -138,11 +139,21 @@ class Algorithm1(Algorithm):
         self.dataset = getattr(self.learner, "data", None)
         self.lam = cfg.lambda_schedule(config, 1)
 
+    def _rows(self):
+        """The Q rows the search reads during this iteration: Q for Eq. 2 (q), and the
+        roll-out policy with its rows (qr, shared when it is the same function)."""
+        learner, A = self.learner, self.sim.n_actions
+        q = QRows(learner.q_fn, A, self.sim) if learner.q_fn is not None else None
+        roll = learner.rollout()
+        if roll.kind != "q" or (q is not None and roll.q_fn == learner.q_fn):
+            return q, roll.kind, None
+        return q, roll.kind, QRows(roll.q_fn, A, self.sim)
+
     def collect(self, i, tick):
         """Lines 1-3 of iteration i; returns |D^i|."""
         sim, c, learner, rng = self.sim, self.config, self.learner, self.streams.search
         self.lam = lam = cfg.lambda_schedule(c, i)
-        rollout = EpsilonGreedy(learner.policy(), c.rollout_eps, sim.n_actions)
+        q, rollout, qr = self._rows()
         self.search.start_iteration()
         n_new = 0
         s = sim.reset(self.streams.sim)                                # s_0 ~ Delta
@@ -151,8 +162,7 @@ class Algorithm1(Algorithm):
                 s = sim.reset(self.streams.sim)
             a = int(learner.policy().act(s[None], rng)[0])
             s, _, _ = sim.step(s, a, self.streams.sim)                 # 1) s_t
-            result = self.search.run(s, lam, rng, q_fn=learner.q_fn,   # 2) D^i
-                                     rollout_policy=rollout.act)
+            result = self.search.run(s, lam, rng, q=q, rollout=rollout, qr=qr)  # 2) D^i
             batch = result.executed
             if c.dataset_rollouts:
                 batch = Transitions.concat([batch, result.rollouts], sim.state_shape,
@@ -161,6 +171,7 @@ class Algorithm1(Algorithm):
             n_new += len(batch)
             if c.update == "step":
                 learner.update(i, tick)                                # Q_theta.UPDATE
+                q, rollout, qr = self._rows()  # Q_theta moved: its rows are stale
             tick()
         return n_new
 
@@ -187,16 +198,10 @@ class Algorithm1(Algorithm):
         """UCT_DOP from every decision state with the learner's Q of iteration i and
         lambda_i, a fresh tree and config.eval_descents descents (refdop.agent.planner)."""
         c = self.config
-        q_fn, greedy = self.learner.planning()
+        q_fn, roll = self.learner.planning()
         params = SearchParams.from_config(c, descents=c.eval_descents)
-        kernels = planning_kernels(self.sim) if c.key == "exact" else None
-        if kernels is not None:
-            table = None if q_fn is not None else greedy.table()
-            return FastSearchPlanner(self.sim, kernels, self.rule, params, q_fn, self.lam,
-                                     c.rollout_eps, table, c.eval_root)
-        rollout = EpsilonGreedy(greedy, c.rollout_eps, self.sim.n_actions)
-        return SearchPlanner(self.sim, self.rule, params, state_keys(self.sim, c), q_fn,
-                             self.lam, rollout.act, c.eval_root)
+        return SearchPlanner(self.sim, self.rule, params, q_fn, self.lam, roll.kind,
+                             self.search.tree if roll.kind == "tree" else None, c.eval_root)
 
     def checkpoint(self):
         return self.learner.checkpoint()

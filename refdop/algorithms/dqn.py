@@ -60,9 +60,9 @@ from refdop.algorithms.base import Algorithm
 from refdop.algorithms.replay import ReplayBuffer
 from refdop.config import Validated, param
 from refdop.nn import Adam, QNetwork
+from refdop.nn.images import to_float_obs
 from refdop.nn.train import check_finite
 from refdop.search.explored import ExploredStates
-from refdop.nn.images import to_float_obs
 
 
 @dataclass(frozen=True)

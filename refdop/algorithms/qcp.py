@@ -166,6 +166,7 @@ class QCPLearner:
         return len(self._d["a"])
 
     def rollout(self) -> Rollout:
+        """pi^{i-1} for the roll-outs: greedy in the frozen table, uniform for pi^0."""
         if isinstance(self.previous, TabularQPolicy):
             return Rollout("q", self.previous.q)
         return Rollout("random")
@@ -208,11 +209,11 @@ class QCPLearner:
         return self.previous
 
     def planning(self):
-        """(q_fn, greedy policy) of pi^i for a planner: reads of a frozen table."""
+        """(q_fn, Rollout) of pi^i for a planner: reads of a frozen table."""
         policy = self.previous
         if not isinstance(policy, TabularQPolicy):  # pi^0 random: Q is the table as it is
-            return TabularQPolicy(self.table.copy(), self.keys.lookup_fn).q, policy
-        return policy.q, policy
+            policy = TabularQPolicy(self.table.copy(), self.keys.lookup_fn)
+        return policy.q, Rollout("q", policy.q)
 
     def counters(self) -> dict:
         return dict(dataset=self.dataset_size(), loss=self.loss, updates=self.updates)

@@ -38,8 +38,8 @@ class TreeLearner:
         return self._policy
 
     def planning(self):
-        """(no Q, the tree policy): TreePolicy only reads the training tree."""
-        return None, self._policy
+        """(no Q, the tree roll-out): the planner reads the training tree, read only."""
+        return None, Rollout("tree")
 
     def counters(self) -> dict:
         return dict(dataset=None, loss=None, updates=None)

@@ -46,8 +46,8 @@ BASE = 200 * 2**20  # bytes: python + numpy + numba (kernels loaded) + pillow + 
 KEY_BYTES = 100     # one int in a Python set, with its share of the hash table
 ROW_BYTES = 200     # a cached Q row: ndarray view and two dict entries, besides 8 A
 EPISODE_BYTES = 350  # an evaluation episode, besides its states: keys, actions, rewards, JSON
-MISS_BUFFER = 4096  # refdop.agent.planner.FastSearchPlanner's: Q rows computed at once
-TREE_CAPACITY = 4096  # refdop.search.uct.Search's first capacity, doubled when full
+MISS_BUFFER = 4096  # refdop.search.search's: Q rows computed at once
+TREE_CAPACITY = 4096  # refdop.search.Search's first capacity, doubled when full
 DATASET_CAPACITY = 256  # refdop.agent.dataset.Dataset's
 PARAM_COPIES = 7
 #: integer keys tried, in this order, when looking for the one to lower
@@ -95,18 +95,10 @@ class Estimate:
 
 
 def state_space(sim) -> int | None:
-    """How many distinct state keys `sim` can produce (None: too many to matter)."""
+    """How many distinct state keys `sim` can produce: its `n_states` (None: too many to
+    matter)."""
     n = getattr(sim, "n_states", None)
-    if isinstance(n, int) and n > 0:
-        return n
-    module = type(sim).__module__
-    if module == "sims.nav":
-        from sims import nav
-        return (nav.SIDE * nav.SIDE) ** nav.N_ROBOTS  # the targets are fixed per simulator
-    if module == "sims.fetch":
-        from sims import fetch
-        return int(math.prod(int(d) for d in fetch.DIMS))
-    return None
+    return n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else None
 
 
 def _grown(n: int, first: int) -> tuple[int, int]:
@@ -183,7 +175,7 @@ def tree_bytes(c, sim, rule: str, space: float) -> int:
     from refdop.search import tree as T
 
     A = sim.n_actions
-    probe = T.Tree(A, 64)
+    probe = T.Tree(A, sim.state_shape[0], 64)
     per_node = sum(v.nbytes for v in vars(probe).values() if hasattr(v, "nbytes")) / 64
     cand = 1 if rule == "one-random" else A
     calls = c.T * c.iterations * c.descents * c.H
@@ -204,12 +196,12 @@ def planned_states(c, A: int) -> int:
 
 def planner_bytes(c, obs: int, A: int, space: float, learns: bool) -> int:
     """The planner evaluation (config.eval_planner): one act call's uniforms (eval_episodes
-    decisions x eval_descents x H rows of refdop.search.fastplan.row_width), its Q table,
+    decisions x eval_descents x H rows of refdop.search.kernel.row_width), its Q table,
     and, with a Q-network, the images its Q rows need, which are kept for the run (up to
     CachedObserver.MAX_CACHED), with one batch of MISS_BUFFER images at a time."""
     if not planned_states(c, A):
         return 0
-    row = 5 + 2 * A + 5 * c.M * c.rollout_cap  # fastplan.row_width
+    row = 5 + 2 * A + 5 * c.M * c.rollout_cap  # refdop.search.kernel.row_width
     uniforms = 8 * c.eval_episodes * c.eval_descents * c.H * row
     states = min(planned_states(c, A), space)
     total = uniforms + int(states * (8 * A + 16))

@@ -1,35 +1,80 @@
-"""The admissible action set of DOP, Eq. 2 (Sec. 3.2, step 2a)."""
+"""The admissible action set of DOP, Eq. 2 (Sec. 3.2, step 2a): one kernel, and its doors.
+
+`admissible_into` is the rule; the search kernel (refdop.search.kernel) calls it, and
+`admissible_mask` / `admissible_set` are its doors for Python callers (the oracle, the
+tests, the explainer), so that every reader runs the very code the search runs.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from refdop.errors import RefdopError
+
+MODES = ("offset", "probability")
+
+
+@njit(cache=True)
+def admissible_into(q, lam, eps_A, offset, u_extra, u_pick, mask):
+    """Eq. 2, Sec. 3.2, into mask bool [A]; q float64 [A] = Q_theta(s, .).
+
+        offset (Eq. 2 as printed):
+            A~ = {a : Q(s, a) >= lambda * max_a' Q(s, a') + eps_A}  U  argmax_a Q(s, a)
+        probability (Alg. 1's "probability for random admissible actions"):
+            A~ = {a : Q(s, a) >= lambda * max_a' Q(s, a')}  U  argmax_a Q(s, a),
+                 and if u_extra < eps_A and O, the actions outside it (in index order), is
+                 not empty, also the action O[min(floor(u_pick |O|), |O| - 1)]
+
+    Every maximiser of Q is always admitted, so A~ is never empty, even when all Q are
+    negative or equal (where the inequality alone can exclude every action). u_extra
+    and u_pick are uniforms in [0, 1), read only in the probability reading.
+    Returns |A~|.
+    """
+    top = q[0]
+    for a in range(1, q.shape[0]):
+        top = max(top, q[a])
+    threshold = lam * top + eps_A if offset else lam * top
+    n_out = 0
+    for a in range(q.shape[0]):
+        mask[a] = q[a] >= threshold or q[a] == top
+        n_out += not mask[a]
+    if not offset and u_extra < eps_A and n_out > 0:
+        pick = min(int(u_pick * n_out), n_out - 1)
+        for a in range(q.shape[0]):
+            if not mask[a]:
+                if pick == 0:
+                    mask[a] = True
+                    n_out -= 1
+                    break
+                pick -= 1
+    return q.shape[0] - n_out
+
+
+def _checked_q(q) -> np.ndarray:
+    q = np.ascontiguousarray(q, np.float64)
+    if q.ndim != 1 or q.size == 0 or not np.all(np.isfinite(q)):
+        raise RefdopError(f"Q must be a finite 1-D vector, got {q!r}")
+    return q
+
+
+def admissible_mask(q: np.ndarray, lam: float, eps_A: float, mode: str,
+                    u_extra: float = 1.0, u_pick: float = 0.0) -> np.ndarray:
+    """Eq. 2 with its randomness as inputs (`admissible_into`): bool [A] for q float [A].
+    u_extra = 1.0 never adds the extra action of the probability reading."""
+    if mode not in MODES:
+        raise RefdopError(f"mode must be 'offset' or 'probability', got {mode!r}")
+    q = _checked_q(q)
+    mask = np.empty(q.shape[0], np.bool_)
+    admissible_into(q, float(lam), float(eps_A), mode == "offset", float(u_extra),
+                    float(u_pick), mask)
+    return mask
 
 
 def admissible_set(q: np.ndarray, lam: float, eps_A: float, mode: str = "offset",
                    rng: np.random.Generator | None = None) -> np.ndarray:
-    """Eq. 2, Sec. 3.2: the actions DOP may expand in state s.
-
-        offset (Eq. 2 as printed; this function's default, not the config's):
-            A~ = {a : Q(s, a) >= lambda * max_a' Q(s, a') + eps_A}  U  argmax_a Q(s, a)
-        probability (Alg. 1's "probability for random admissible actions"):
-            A~ = {a : Q(s, a) >= lambda * max_a' Q(s, a')}  U  argmax_a Q(s, a)
-                 plus, with probability eps_A, one uniformly random action outside it
-
-    Every maximiser of Q is always admitted, so A~ is never empty, even when all Q
-    are negative or equal (where the inequality alone can exclude every action).
-
-    Args:
-        q: float [A], Q_theta(s, .).
-        lam: lambda_i in [0, 1).
-        eps_A: the offset, or the probability, in [0, 1].
-        mode: 'offset' or 'probability'.
-        rng: seeded Generator; needed only in 'probability' mode, where it gives the
-            two uniforms of `admissible_mask` (drawn on every call, in that order).
-
-    Returns:
-        bool [A], True for admissible actions.
+    """Eq. 2 with its two uniforms drawn from `rng` (u_extra, then u_pick, on every call in
+    the probability reading, so that the stream does not depend on Q); bool [A].
 
     Monotonicity ('offset' mode; in 'probability' mode for the thresholded part, the
     random extra action aside): the set never grows when eps_A grows. When max Q >= 0
@@ -41,46 +86,5 @@ def admissible_set(q: np.ndarray, lam: float, eps_A: float, mode: str = "offset"
     if rng is None:
         raise RefdopError("admissible_set in 'probability' mode needs a seeded rng")
     _checked_q(q)  # bad input raises before anything is drawn
-    # The extra draw happens on every call in 'probability' mode, so the rng stream
-    # does not depend on Q (two runs that differ only in Q stay aligned).
     u_extra, u_pick = rng.random(), rng.random()
     return admissible_mask(q, lam, eps_A, mode, u_extra, u_pick)
-
-
-def _checked_q(q) -> np.ndarray:
-    q = np.asarray(q, np.float64)
-    if q.ndim != 1 or q.size == 0 or not np.all(np.isfinite(q)):
-        raise RefdopError(f"Q must be a finite 1-D vector, got {q!r}")
-    return q
-
-
-def admissible_mask(q: np.ndarray, lam: float, eps_A: float, mode: str,
-                    u_extra: float = 1.0, u_pick: float = 0.0) -> np.ndarray:
-    """Eq. 2 with its randomness as inputs: `admissible_set` once its uniforms are drawn.
-
-        offset:      A~ = {a : Q(a) >= lambda max Q + eps_A}  U  argmax Q
-        probability: A~ = {a : Q(a) >= lambda max Q}  U  argmax Q, and if u_extra < eps_A
-                     and O, the actions outside it (in index order), is not empty,
-                     also the action O[min(floor(u_pick |O|), |O| - 1)]
-
-    Args:
-        q: float [A]; lam, eps_A, mode: as in `admissible_set`.
-        u_extra, u_pick: uniforms in [0, 1), read only in 'probability' mode.
-
-    Returns:
-        bool [A].
-    """
-    q = _checked_q(q)
-    top = q.max()
-    if mode == "offset":
-        mask = q >= lam * top + eps_A
-    elif mode == "probability":
-        mask = q >= lam * top
-    else:
-        raise RefdopError(f"mode must be 'offset' or 'probability', got {mode!r}")
-    mask |= q == top
-    if mode == "probability":
-        outside = np.flatnonzero(~mask)
-        if u_extra < eps_A and outside.size:
-            mask[outside[min(int(u_pick * outside.size), outside.size - 1)]] = True
-    return mask

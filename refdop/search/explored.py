@@ -1,7 +1,7 @@
 """Explored-state accounting: the x-axis of the paper's figures (Sec. 4.2-4.4).
 
 `ExploredStates` is a set of state keys with per-iteration counts. The search keeps
-two (refdop.search.uct.Search): `explored`, the states it expanded or executed (the
+two (refdop.search.Search): `explored`, the states it expanded or executed (the
 paper's x-axis), and `generated`, which adds the roll-out states. Identity is a
 state key: the simulator's exact key, or the image comparison operator of Sec. 3.2
 (`ImageKeyer`).

@@ -8,14 +8,18 @@ Layout, in the style of mctx (`N` = node capacity, `A` = number of actions):
     node_terminations int64   [N]     returns that started at node i (roll-outs from it)
     node_depth        int32   [N]     depth below the search root when node i was created
     node_terminal     bool    [N]     node i is a terminal state
+    node_state        int64   [N, S]  the state of node i (the first one met with its key)
     child             int32   [N, A]  node reached by the latest sample of (i, a), or UNEXPANDED
     eta               int64   [N, A]  eta(s_i, a): returns backed up through edge (i, a)
     edge_value_sum    float64 [N, A]  sum of those returns
     edge_reward       float64 [N, A]  reward of the latest sample of (i, a)
-    q                 float64 [N, A]  Q_theta(s_i, a) when node i was last searched (NaN if never)
+    q                 float64 [N, A]  Q_theta(s_i, a) when node i was last searched
     candidate         bool    [N, A]  the candidate set when node i was last searched
 
-Node i is the i-th distinct state key the tree has seen; ROOT = 0 is the first.
+Node i is the i-th distinct state key the tree has seen; ROOT = 0 is the first. A new
+node gets zero statistics and no children; its `q`, `candidate` and `edge_reward`
+rows hold what the search wrote into them (NaN, False, NaN in a tree never cleared),
+and mean something only for a node that was searched, or an edge that was sampled.
 Because nodes are keyed by state, statistics persist across search calls and
 across iterations: eta(s, a) accumulates over the whole run, which is what the
 UCB term of Eq. 3 counts (a transposition table; the paper's tree, merged on
@@ -23,7 +27,8 @@ equal states). Invariant: node_visits = eta.sum(1) + node_terminations.
 
 The table `tt_keys`/`tt_nodes` (open addressing, linear probing, power-of-two
 size, load <= 1/2) maps a key to its node. Everything grows by doubling when
-full; growth copies every array, so no statistic is lost.
+full; growth copies every array, so no statistic is lost. `n_nodes` lives in a
+1-element array, so that the search kernel can create nodes in place.
 
 All kernels are @njit(cache=True), no fastmath, no globals: constants are
 arguments. They run unchanged as plain Python under NUMBA_DISABLE_JIT=1.
@@ -32,6 +37,7 @@ arguments. They run unchanged as plain Python under NUMBA_DISABLE_JIT=1.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -42,6 +48,14 @@ ROOT = 0
 UNEXPANDED = -1
 EMPTY_KEY = -1  # tt_keys slot that holds no key (state keys are >= 0)
 NOT_FOUND = -1
+
+
+@njit(cache=True)
+def copy_into(dst, src):
+    """dst[i] = src[i] for 1-D arrays of one length (a loop: NumPy's dst[:] = src would
+    compile a shape check and its formatted error message into every caller)."""
+    for i in range(src.shape[0]):
+        dst[i] = src[i]
 
 
 @njit(cache=True)
@@ -79,25 +93,107 @@ def tt_rebuild(node_key, n_nodes, tt_keys, tt_nodes):
         _tt_put(tt_keys, tt_nodes, node_key[n], n)
 
 
-@njit(cache=True)
-def lookup_or_add(keys, depth, terminals, n_nodes, node_key, node_depth, node_terminal,
-                  tt_keys, tt_nodes, out_nodes):
-    """Map keys [K] to nodes (out_nodes [K]), creating the missing ones.
+class TreeArrays(NamedTuple):
+    """The arrays of a Tree as the search kernel takes them (the module docstring has
+    their layout); n_nodes int64 [1] holds the count of nodes in use."""
 
-    New nodes get depth `depth` and terminal flag terminals[k]. The caller ensures
-    capacity for K more nodes. Returns the new node count.
+    node_key: np.ndarray
+    node_visits: np.ndarray
+    node_value_sum: np.ndarray
+    node_terminations: np.ndarray
+    node_depth: np.ndarray
+    node_terminal: np.ndarray
+    node_state: np.ndarray
+    child: np.ndarray
+    eta: np.ndarray
+    edge_value_sum: np.ndarray
+    edge_reward: np.ndarray
+    q: np.ndarray
+    candidate: np.ndarray
+    tt_keys: np.ndarray
+    tt_nodes: np.ndarray
+    n_nodes: np.ndarray
+
+
+@njit(cache=True)
+def node_of(tr, key, state, depth, terminal):
+    """The node of `key`, created with zero statistics (and `state`, `depth`, `terminal`)
+    when the tree has none yet; -1 when the tree is full."""
+    return find_or_add(tr.node_key, tr.node_visits, tr.node_value_sum, tr.node_terminations,
+                       tr.node_depth, tr.node_terminal, tr.node_state, tr.child, tr.eta,
+                       tr.edge_value_sum, tr.tt_keys, tr.tt_nodes, tr.n_nodes, key, state,
+                       depth, terminal)
+
+
+@njit(cache=True)
+def find_or_add(node_key, node_visits, node_value_sum, node_terminations, node_depth,
+                node_terminal, node_state, child, eta, vsum, tt_keys, tt_nodes, n_nodes, key,
+                state, depth, terminal):
+    """node_of on TreeArrays' fields one by one, for loops that create many nodes:
+    reading a tuple's field costs a reference-count pair each time, a local array none."""
+    n = tt_find(tt_keys, tt_nodes, key)
+    if n >= 0:
+        return n
+    n = n_nodes[0]
+    if n == node_key.shape[0]:
+        return -1
+    n_nodes[0] = n + 1
+    node_key[n], node_depth[n], node_terminal[n] = key, depth, terminal
+    node_visits[n], node_value_sum[n], node_terminations[n] = 0, 0.0, 0
+    copy_into(node_state[n], state)
+    for a in range(child.shape[1]):  # what the search reads of a node (module docstring)
+        child[n, a], eta[n, a], vsum[n, a] = -1, 0, 0.0
+    _tt_put(tt_keys, tt_nodes, key, n)
+    return n
+
+
+@njit(cache=True)
+def clear(tr):
+    """Empty the tree (every node is zeroed again when node_of creates it)."""
+    tr.tt_keys[:] = -1
+    tr.n_nodes[0] = 0
+
+
+@njit(cache=True)
+def root_action(eta_row, value_sum_row, mode):
+    """The action a planner executes after its search, from the root's edges:
+
+        mode 0 ('mean'):   argmax_a  sum of returns(root, a) / eta(root, a)   over visited a
+        mode 1 ('visits'): argmax_a  eta(root, a), ties broken by the mean return
+
+    ties left to the lowest action index; -1 when no edge was visited (a terminal root).
     """
-    for k in range(keys.shape[0]):
-        n = tt_find(tt_keys, tt_nodes, keys[k])
-        if n == -1:  # NOT_FOUND
-            n = n_nodes
-            n_nodes += 1
-            node_key[n] = keys[k]
-            node_depth[n] = depth
-            node_terminal[n] = terminals[k]
-            _tt_put(tt_keys, tt_nodes, keys[k], n)
-        out_nodes[k] = n
-    return n_nodes
+    best, best_eta, out = -np.inf, -1, -1
+    for a in range(eta_row.shape[0]):
+        if eta_row[a] == 0:
+            continue
+        v = value_sum_row[a] / eta_row[a]
+        if mode == 0:
+            if v > best:
+                best, out = v, a
+        elif eta_row[a] > best_eta or (eta_row[a] == best_eta and v > best):
+            best, best_eta, out = v, eta_row[a], a
+    return out
+
+
+@njit(cache=True)
+def greedy_edge(eta_row, value_sum_row):
+    """The tree policy at a node: the visited edge with the best mean backed-up return
+    (lowest index on ties), or -1 when none is visited."""
+    out, best = -1, -np.inf
+    for a in range(eta_row.shape[0]):
+        if eta_row[a] > 0:
+            v = mean_return(value_sum_row[a], eta_row[a])
+            if v > best:
+                best, out = v, a
+    return out
+
+
+@njit(cache=True)
+def greedy_action(tr, key):
+    """greedy_edge at the node of `key`, or -1 when the state is unseen."""
+    n = tt_find(tr.tt_keys, tr.tt_nodes, key)
+    return greedy_edge(tr.eta[n], tr.edge_value_sum[n]) if n >= 0 else -1
 
 
 @njit(cache=True)
@@ -242,61 +338,56 @@ def backup(path_nodes, path_actions, path_rewards, h, leaf_returns, gamma,
 
 
 @njit(cache=True)
-def greedy_actions(keys, tt_keys, tt_nodes, eta, edge_value_sum, out):
-    """Best mean backed-up return per state key (the UCT baselines' policy).
-
-    out int64 [K]: the argmax over visited edges (lowest index on ties), or -1
-    when the key is unseen or has no visited edge.
-    """
+def greedy_actions(tr, keys, out):
+    """greedy_action of every key int64 [K] into out int64 [K] (the UCT baselines' policy)."""
     for k in range(keys.shape[0]):
-        out[k] = -1
-        n = tt_find(tt_keys, tt_nodes, keys[k])
-        if n == -1:
-            continue
-        best = -np.inf
-        for a in range(eta.shape[1]):
-            if eta[n, a] > 0:
-                v = mean_return(edge_value_sum[n, a], eta[n, a])
-                if v > best:
-                    best = v
-                    out[k] = a
+        out[k] = greedy_action(tr, keys[k])
 
 
 _NODE_ARRAYS = (("node_key", np.int64, -1), ("node_visits", np.int64, 0),
                 ("node_value_sum", np.float64, 0.0), ("node_terminations", np.int64, 0),
                 ("node_depth", np.int32, 0), ("node_terminal", np.bool_, False))
+_STATE_ARRAY = ("node_state", np.int64, 0)
 _EDGE_ARRAYS = (("child", np.int32, UNEXPANDED), ("eta", np.int64, 0),
                 ("edge_value_sum", np.float64, 0.0), ("edge_reward", np.float64, np.nan),
                 ("q", np.float64, np.nan), ("candidate", np.bool_, False))
 
 
 class Tree:
-    """The persistent search statistics of one run (see the module docstring).
+    """The search statistics of one run, or of one planner decision (module docstring).
 
-    The arrays are public and documented above; `n_nodes` of them are in use.
-    Use `nodes_for(keys, depth, terminals)` to map keys to nodes, growing as needed.
+    The arrays are public and documented above; the first `n_nodes` are in use.
+    `kernel_arrays()` hands them to the search kernel, which creates nodes in place;
+    `reserve(extra)` grows the tree between kernel calls.
     """
 
-    def __init__(self, n_actions: int, capacity: int = 1024):
-        if n_actions < 1 or capacity < 1:
-            raise RefdopError(f"n_actions and capacity must be >= 1, got {n_actions}, {capacity}")
-        self.n_actions = int(n_actions)
-        self.n_nodes = 0
+    def __init__(self, n_actions: int, state_size: int, capacity: int = 1024):
+        if n_actions < 1 or state_size < 1 or capacity < 1:
+            raise RefdopError(f"n_actions, state_size and capacity must be >= 1, got "
+                              f"{n_actions}, {state_size}, {capacity}")
+        self.n_actions, self.state_size = int(n_actions), int(state_size)
+        self._count = np.zeros(1, np.int64)
         self._alloc(int(capacity))
 
+    @property
+    def n_nodes(self) -> int:
+        return int(self._count[0])
+
     def _alloc(self, capacity: int) -> None:
+        n = self.n_nodes
         old = {name: getattr(self, name) for name, _, _ in _NODE_ARRAYS + _EDGE_ARRAYS
-               if hasattr(self, name)}
+               + (_STATE_ARRAY,) if hasattr(self, name)}
         for name, dtype, fill in _NODE_ARRAYS:
             setattr(self, name, np.full(capacity, fill, dtype))
+        self.node_state = np.zeros((capacity, self.state_size), np.int64)
         for name, dtype, fill in _EDGE_ARRAYS:
             setattr(self, name, np.full((capacity, self.n_actions), fill, dtype))
         for name, arr in old.items():
-            getattr(self, name)[: self.n_nodes] = arr[: self.n_nodes]
+            getattr(self, name)[:n] = arr[:n]
         tt_size = 1 << max(4, int(2 * capacity - 1).bit_length())  # >= 2 * capacity
         self.tt_keys = np.full(tt_size, EMPTY_KEY, np.int64)
         self.tt_nodes = np.full(tt_size, NOT_FOUND, np.int32)
-        tt_rebuild(self.node_key, self.n_nodes, self.tt_keys, self.tt_nodes)
+        tt_rebuild(self.node_key, n, self.tt_keys, self.tt_nodes)
 
     @property
     def capacity(self) -> int:
@@ -311,15 +402,15 @@ class Tree:
                 cap *= 2
             self._alloc(cap)
 
-    def nodes_for(self, keys: np.ndarray, depth: int, terminals: np.ndarray) -> np.ndarray:
-        """Nodes of `keys` int64 [K], created (at `depth`, with `terminals` [K]) if new."""
-        keys = np.ascontiguousarray(keys, np.int64)
-        self.reserve(len(keys))
-        out = np.empty(len(keys), np.int32)
-        self.n_nodes = lookup_or_add(keys, np.int32(depth), np.ascontiguousarray(terminals, bool),
-                                     self.n_nodes, self.node_key, self.node_depth,
-                                     self.node_terminal, self.tt_keys, self.tt_nodes, out)
-        return out
+    def clear(self) -> None:
+        clear(self.kernel_arrays())
+
+    def kernel_arrays(self) -> TreeArrays:
+        return TreeArrays(self.node_key, self.node_visits, self.node_value_sum,
+                          self.node_terminations, self.node_depth, self.node_terminal,
+                          self.node_state, self.child, self.eta, self.edge_value_sum,
+                          self.edge_reward, self.q, self.candidate, self.tt_keys,
+                          self.tt_nodes, self._count)
 
     def find(self, key: int) -> int:
         """Node of `key`, or NOT_FOUND."""
@@ -328,4 +419,5 @@ class Tree:
     def arrays(self) -> dict[str, np.ndarray]:
         """The used part of every statistic, keyed by the names of the module docstring."""
         n = self.n_nodes
-        return {name: getattr(self, name)[:n].copy() for name, _, _ in _NODE_ARRAYS + _EDGE_ARRAYS}
+        names = [name for name, _, _ in _NODE_ARRAYS + (_STATE_ARRAY,) + _EDGE_ARRAYS]
+        return {name: getattr(self, name)[:n].copy() for name in names}

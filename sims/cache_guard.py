@@ -1,9 +1,10 @@
 """Drop a module's Numba cache when a file its cached kernels inline has changed.
 
 Numba keys a cached kernel on its own source file only. A kernel that calls kernels of
-other files (fastplan calls the simulators' step kernels) would keep running their old
-code after they change. `drop_stale(module_file, deps)` stores a digest of the
-dependency files beside the cache and deletes the module's cache files when it differs.
+other files (the batch step of sims.base calls each simulator's step; the search
+kernel calls them too) would keep running their old code after they change.
+`drop_stale(module_file, deps)` stores a digest of the dependency files beside the
+cache and deletes the module's cache files when it differs.
 """
 
 from __future__ import annotations
@@ -12,20 +13,25 @@ import glob
 import hashlib
 import os
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+#: the directory that holds the `sims` and `refdop` packages (the repository, or
+#: site-packages for an installed copy)
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _digest(paths) -> str:
+def _digest(patterns) -> str:
     h = hashlib.sha256()
-    for p in paths:
-        with open(os.path.join(ROOT, p), "rb") as fh:
-            h.update(fh.read())
+    for pattern in patterns:
+        for path in sorted(glob.glob(os.path.join(ROOT, pattern))):
+            h.update(os.path.relpath(path, ROOT).encode())
+            with open(path, "rb") as fh:
+                h.update(fh.read())
     return h.hexdigest()
 
 
 def drop_stale(module_file: str, deps: tuple[str, ...]) -> None:
-    """Delete `module_file`'s .nbi/.nbc cache files if `deps` (paths from the repository
-    root) changed since the digest stored last time; then store the new digest."""
+    """Delete `module_file`'s .nbi/.nbc cache files if the files matching `deps` (glob
+    patterns from ROOT, e.g. 'sims/*.py') changed since the digest stored last time;
+    then store the new digest."""
     if os.environ.get("NUMBA_DISABLE_JIT") == "1":
         return
     cache_dir = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
