@@ -37,7 +37,7 @@ import time  # noqa: E402
 
 from refdop import algorithms  # noqa: E402
 from refdop import config as cfg  # noqa: E402
-from refdop.errors import RefdopError  # noqa: E402
+from refdop.errors import INPUT_ERRORS, RefdopError  # noqa: E402
 
 DEFAULT_SEEDS = 10
 TASKS = ("nav", "fetch", "handover")
@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
 
         Sweep(args.task, algos, config, list(range(args.seed, args.seed + args.seeds)), out,
               quiet=args.quiet, params=params).run()
-    except RefdopError as e:
+    except INPUT_ERRORS as e:
         return _fail(e)
     except KeyboardInterrupt as e:
         return _stop(e)

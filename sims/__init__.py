@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 
-from refdop.errors import SimulatorError
+from sims.errors import SimulatorError
 from sims.base import Simulator
 
 #: task name -> "module:class"; imported lazily so that `import sims` stays cheap.

@@ -35,7 +35,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from refdop.errors import SimulatorError
+from sims.errors import SimulatorError
 from sims.base import Simulator
 
 

@@ -32,11 +32,13 @@ Noise (Sec. 4.1): with probability `noise` (0.05) the joint action is replaced
 by a uniformly random joint action (which may be the same one).
 
 ## Observation Space
-`observe(s)` is float32 `[3, S, S]` in [0, 1] (S = 16 by default), an RGB picture
-drawn with Pillow from an overlooking camera, channels first: robot j is a filled
-disc of the pure colour of channel j (red, green, blue), its target a hollow square
-border of the same colour, on black. Each channel thus shows one robot and its
-target. `observe_u8` is the same picture as uint8; `observe == observe_u8 / 255`.
+`observe_u8(s)` is uint8 `[3, S, S]` (S = 16 by default), a picture from an
+overlooking camera, drawn with Pillow one channel at a time: channel j holds robot
+j's target as a hollow square border (255) on the target's cell and robot j as a
+filled disc (255, inset max(1, S / 32) pixels from its cell's edges) drawn over it,
+on 0. Each channel thus shows one robot and its target, and no robot covers
+another's target. As RGB, robot j and its target have the pure colour of channel j
+(red, green, blue).
 
 ## State
 int64 `[6]`: `(p0, p1, p2, g0, g1, g2)`, the squares of the robots and of their
@@ -75,9 +77,9 @@ truncation inside the simulator; callers cap episode lengths themselves.
 
 ## Arguments
 `noise` (default 0.05), `targets` (three distinct squares), `obs_size` (a
-multiple of 4, default 16: the paper gives no size, and 16 pixels train the
-Q-network 4x faster than 32 and learn as well, PAPER_NOTES.md), `reward`
-('linear', the default, or 'inverse').
+multiple of 4, at least 16, default 16: the paper gives no size, and 16 pixels train
+the Q-network 4x faster than 32 and learn as well, PAPER_NOTES.md; below 16 a cell is
+too small for Pillow to draw a disc), `reward` ('linear', the default, or 'inverse').
 """
 
 from __future__ import annotations
@@ -96,7 +98,6 @@ SIDE = 4
 D_MAX = 18  # largest D(s): three robots, six steps each
 REWARDS = ("linear", "inverse")  # r = 1 - D / D_MAX, or r = 1 / (1 + D)
 MOVES = ("noop", "up", "down", "right", "left")
-OBS_COLOURS = ((255, 0, 0), (0, 255, 0), (0, 0, 255))  # robot j: pure channel j
 COLOURS = ((220, 50, 47), (38, 160, 60), (38, 110, 220))  # red, green, blue for people
 
 
@@ -220,8 +221,9 @@ class Nav(Simulator):
         if len(set(targets)) != N_ROBOTS or not all(0 <= g < SIDE * SIDE for g in targets):
             raise SimulatorError(f"targets must be {N_ROBOTS} distinct squares in [0, 15], "
                                  f"got {targets!r}")
-        if obs_size < SIDE or obs_size % SIDE:
-            raise SimulatorError(f"obs_size must be a positive multiple of 4, got {obs_size!r}")
+        if obs_size < 16 or obs_size % SIDE:  # below 16 pixels Pillow draws no disc
+            raise SimulatorError(f"obs_size must be a multiple of 4, at least 16, got "
+                                 f"{obs_size!r}")
         self.noise = float(noise)
         self.targets = np.array(targets, np.int64)
         self.action_names = tuple(action_name(a) for a in range(5 ** N_ROBOTS))
@@ -273,20 +275,26 @@ class Nav(Simulator):
         x0, y0 = c * self._cell + inset, r * self._cell + inset
         return (x0, y0, x0 + self._cell - 1 - inset, y0 + self._cell - 1 - inset)
 
-    def _draw_targets(self, targets=None) -> Image.Image:
-        img = Image.new("RGB", self.obs_shape[1:], (0, 0, 0))
-        draw = ImageDraw.Draw(img)
-        for j, g in enumerate(self.targets if targets is None else targets):
-            draw.rectangle(self._box(g, 0), outline=OBS_COLOURS[j])
-        return img
+    def _draw_targets(self, targets=None) -> list[Image.Image]:
+        """One 8-bit picture per channel, each holding its target's border."""
+        out = []
+        for g in self.targets if targets is None else targets:
+            img = Image.new("L", self.obs_shape[1:], 0)
+            ImageDraw.Draw(img).rectangle(self._box(g, 0), outline=255)
+            out.append(img)
+        return out
 
     def observe_u8(self, state) -> np.ndarray:
+        """Channel j is drawn on its own: robot j's disc over target j's border, so that no
+        robot's disc covers another robot's target."""
         same = np.array_equal(state[N_ROBOTS:], self.targets)
-        img = self._background.copy() if same else self._draw_targets(state[N_ROBOTS:])
-        draw = ImageDraw.Draw(img)
+        layers = self._background if same else self._draw_targets(state[N_ROBOTS:])
+        out = np.empty(self.obs_shape, np.uint8)
         for j in range(N_ROBOTS):
-            draw.ellipse(self._box(state[j], max(1, self._cell // 8)), fill=OBS_COLOURS[j])
-        return np.ascontiguousarray(np.asarray(img, np.uint8).transpose(2, 0, 1))
+            img = layers[j].copy()
+            ImageDraw.Draw(img).ellipse(self._box(state[j], max(1, self._cell // 8)), fill=255)
+            out[j] = np.asarray(img, np.uint8)
+        return out
 
     def render_rgb(self, state, size: int = 256) -> np.ndarray:
         cell = size // SIDE

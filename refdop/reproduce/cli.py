@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from refdop import algorithms
-from refdop.errors import RefdopError
+from refdop.errors import INPUT_ERRORS, RefdopError
 from refdop.reproduce.grid import DEFAULT_SEEDS, TASKS
 
 DEFAULT_OUT = "reproduction"
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         executor = make_executor(args)
         return Reproduction(grid, args.out, executor, args.report, args.quiet,
                             writer.command_line(argv)).run()
-    except RefdopError as e:
+    except INPUT_ERRORS as e:
         print(f"refdop: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
