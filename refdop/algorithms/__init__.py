@@ -15,6 +15,9 @@ and a Learner; the others name an Algorithm class:
     qcp          Algorithm 1, 'admissible' + qcp.QCPLearner   Riccio et al. 2018, tabular Q
     dqn          dqn.DQN                                      Mnih et al. 2015
     td-search    td_search.TDSearch                           Silver, Sutton & Mueller 2012
+    one-step     references.OneStep                           reference: one-step lookahead
+    optimal      references.Optimal                           reference: the exact optimum
+    dop-exact-q  Algorithm 1, 'admissible' + ExactLearner     diagnostic: DOP with Q*
 
 Adding an algorithm is one `register(AlgoSpec(...))`: a rule plus a Learner class, or
 an Algorithm class.
@@ -208,6 +211,19 @@ register(AlgoSpec("td-search", "TD-search", "#8c564b",
                   algorithm="refdop.algorithms.td_search:TDSearch",
                   params="refdop.algorithms.td_search:TDParams", memory=("evaluation",),
                   tasks=("nav", "fetch")))
+
+# Not the paper's: planners to read the others against, and a diagnostic of DOP's halves
+# (refdop.algorithms.references). The tasks are those whose states the exact solver
+# enumerates, where it needs them.
+register(AlgoSpec("one-step", "one-step", "#7f7f7f",
+                  algorithm="refdop.algorithms.references:OneStep", memory=("evaluation",),
+                  role="reference"))
+register(AlgoSpec("optimal", "optimal", "#000000",
+                  algorithm="refdop.algorithms.references:Optimal", memory=("evaluation",),
+                  tasks=("nav", "fetch"), role="reference"))
+register(AlgoSpec("dop-exact-q", "DOP exact-Q", "#e377c2", rule="admissible",
+                  learner="refdop.algorithms.references:ExactLearner",
+                  tasks=("nav", "fetch"), role="diagnostic"))
 
 #: the algorithm whose explored states the tables divide by ("states / vanilla-UCT")
 STATES_REFERENCE = "vanilla-uct"

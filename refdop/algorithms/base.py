@@ -107,6 +107,17 @@ class Algorithm(ABC):
         """The QNetwork to save after the last iteration, or None."""
         return None
 
+    def q_values(self, states: np.ndarray) -> np.ndarray | None:
+        """Q of the latest iteration's policy, float64 [K, A] for states [K, S], for the
+        diagnostics against the exact Q (refdop.experiment.diagnostics); None when the
+        algorithm has no Q."""
+        return None
+
+    def visited_states(self) -> np.ndarray | None:
+        """The states its training visited, [n, S] (the diagnostics' "visited" set), or
+        None."""
+        return None
+
 
 @dataclass(frozen=True)
 class Rollout:

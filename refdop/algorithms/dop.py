@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import importlib
 
+import numpy as np
+
 from refdop import config as cfg
 from refdop.agent.dataset import Dataset
 from refdop.agent.planner import SearchPlanner
@@ -205,3 +207,12 @@ class Algorithm1(Algorithm):
 
     def checkpoint(self):
         return self.learner.checkpoint()
+
+    def q_values(self, states):
+        q_fn, _ = self.learner.planning()
+        return None if q_fn is None else np.asarray(q_fn(states), np.float64)
+
+    def visited_states(self):
+        """The states of the tree: every state the searches explored."""
+        tree = self.search.tree
+        return tree.node_state[: tree.n_nodes].copy()

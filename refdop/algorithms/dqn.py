@@ -273,3 +273,6 @@ class DQN(Algorithm):
 
     def checkpoint(self):
         return self.net
+
+    def q_values(self, states):
+        return self._greedy.q(states)

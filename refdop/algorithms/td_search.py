@@ -356,6 +356,9 @@ class TDSearch(Algorithm):
     def policy(self):
         return self._policy
 
+    def q_values(self, states):
+        return self._policy.q(states)
+
     def planner(self, i):
         return TDSearchPlanner(self.sim, self.features, self._policy.w, self.config,
                                self.params, self.config.eval_descents)

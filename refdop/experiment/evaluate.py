@@ -31,7 +31,8 @@ EVAL_CHILDREN = ("starts", "noise", "policy", "planner")
 
 
 def evaluate(sim, policy, episodes: int, horizon: int, seq: np.random.SeedSequence,
-             actor: str = "policy", tick=None) -> dict[str, float | list[float]]:
+             actor: str = "policy", tick=None, record_states: bool = False
+             ) -> dict[str, float | list[float]]:
     """Roll `policy` out from the fixed start states; return the episode metrics.
 
     `actor` ('policy' or 'planner') picks the stream `policy.act` draws from; the start
@@ -43,6 +44,8 @@ def evaluate(sim, policy, episodes: int, horizon: int, seq: np.random.SeedSequen
         reward_std: its standard deviation over episodes.
         success: fraction of episodes that reached a terminal state.
         episode_rewards: the per-episode cumulative rewards.
+        states: with record_states, the distinct states the episodes were in when they
+            acted, [n, *state_shape] (the evaluation states the diagnostics read).
     """
     if actor not in EVAL_CHILDREN[2:]:
         raise RefdopError(f"actor must be 'policy' or 'planner', got {actor!r}")
@@ -53,7 +56,10 @@ def evaluate(sim, policy, episodes: int, horizon: int, seq: np.random.SeedSequen
     total = np.zeros(episodes)
     done = np.zeros(episodes, bool)
     goal_reward = np.zeros(episodes)
+    seen = []
     for _ in range(horizon):
+        if record_states:
+            seen.append(states[~done])
         # Every episode steps every time, finished or not, so that the noise draws of
         # each episode do not depend on when the others finish.
         actions = np.asarray(policy.act(states, policy_rng), np.int64)
@@ -65,5 +71,8 @@ def evaluate(sim, policy, episodes: int, horizon: int, seq: np.random.SeedSequen
         done |= term
         if tick is not None:  # one step of every episode: progress for long evaluations
             tick()
-    return {"reward": float(total.mean()), "reward_std": float(total.std()),
-            "success": float(done.mean()), "episode_rewards": [float(x) for x in total]}
+    out = {"reward": float(total.mean()), "reward_std": float(total.std()),
+           "success": float(done.mean()), "episode_rewards": [float(x) for x in total]}
+    if record_states:
+        out["states"] = np.unique(np.concatenate(seen), axis=0)
+    return out

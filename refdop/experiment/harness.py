@@ -54,20 +54,40 @@ class Stopwatch:
         return dict(search=total - sum(self.parts.values()), **self.parts, total=total)
 
 
+#: the diagnostics of Q against the exact Q*_gamma, per state set (refdop.experiment.
+#: diagnostics.Diagnostics' fields), recorded as exact_<field>_<set>
+EXACT_FIELDS = ("mae", "spearman", "recall", "regret", "greedy_optimal")
+EXACT_SETS = ("visited", "eval")
+
+
 def iteration_metrics(policy_ev: dict, planner_ev: dict | None, floor: float, counters: dict,
-                      n_new: int) -> dict[str, Any]:
+                      n_new: int, optimum: float | None = None,
+                      exact: dict | None = None) -> dict[str, Any]:
     """The deterministic metrics of one iteration (results.jsonl's `metrics`).
 
     reward, reward_std, success, episode_rewards: the headline evaluation, the planner's
         when it ran (the paper's reading, PAPER_NOTES.md), else the greedy policy's;
     policy_* and planner_*: each evaluation on its own (planner_* None when off), with
         planner_states and planner_sim_calls the explored states and simulator steps per
-        decision of the planner's searches.
+        decision of the planner's searches;
+    random_policy_reward and optimal_reward: a uniformly random policy and the exact
+        optimum (refdop.exact; None where the states cannot be enumerated) on the same
+        episodes and noise draws; gap_closed = (reward - random) / (optimal - random);
+    exact_<field>_<set>: Q of the iteration's policy against Q*_gamma (EXACT_FIELDS over
+        the states its training visited and the evaluation's states; None without Q or
+        without an exact solver).
     """
     head = planner_ev if planner_ev is not None else policy_ev
     m = dict(reward=head["reward"], reward_std=head["reward_std"], success=head["success"],
              episode_rewards=head["episode_rewards"], random_policy_reward=floor,
              transitions=n_new, **counters)
+    m["optimal_reward"] = optimum
+    m["gap_closed"] = (None if optimum is None or optimum <= floor
+                       else (head["reward"] - floor) / (optimum - floor))
+    for s in EXACT_SETS:
+        for f in EXACT_FIELDS:
+            d = (exact or {}).get(s)
+            m[f"exact_{f}_{s}"] = None if d is None else float(getattr(d, f))
     for name, ev in (("policy", policy_ev), ("planner", planner_ev)):
         for k in ("reward", "reward_std", "success"):
             m[f"{name}_{k}"] = None if ev is None else ev[k]
@@ -116,10 +136,47 @@ class Run:
         """The run's config as stored: Config's keys and the algorithm's own parameters."""
         return algorithms.run_config(self.config, self.params)
 
-    def _evaluate(self, policy, actor: str = "policy") -> dict:
+    def _evaluate(self, policy, actor: str = "policy", record_states: bool = False) -> dict:
         c = self.config
         return evaluate(self.sim, policy, c.eval_episodes, c.eval_horizon, self.streams.evaluation,
-                        actor, tick=self.algorithm.tick)
+                        actor, tick=self.algorithm.tick, record_states=record_states)
+
+    def exact(self):
+        """The exact solution of this run's simulator and config (refdop.exact), or None
+        where its states cannot be enumerated; solved once per process and kept."""
+        if not hasattr(self, "_exact"):
+            from refdop.exact import solve_config
+
+            self._exact = solve_config(self.sim, self.config) if (
+                self.sim.all_states() is not None) else None
+        return self._exact
+
+    def optimum(self) -> float | None:
+        """The optimal policy's reward on the evaluation episodes, or None."""
+        solution = self.exact()
+        if solution is None:
+            return None
+        from refdop.exact import OptimalPolicy
+
+        return self._evaluate(OptimalPolicy(solution.finite))["reward"]
+
+    def exact_diagnostics(self, i: int, eval_states) -> dict | None:
+        """Q of iteration i's policy against Q*_gamma on the visited and evaluation states
+        (refdop.experiment.diagnostics), or None without Q or an exact solver."""
+        solution, algo = self.exact(), self.algorithm
+        if solution is None:
+            return None
+        from refdop.experiment.diagnostics import diagnose_config
+
+        out = {}
+        for name, states in (("visited", algo.visited_states()), ("eval", eval_states)):
+            if states is None or len(states) == 0:
+                continue
+            q = algo.q_values(states)
+            if q is None:
+                return None
+            out[name] = diagnose_config(q, solution.q_star.rows(states), self.config, i)
+        return out
 
     def evaluate_planner(self, i: int) -> dict | None:
         """The algorithm acting as a planner on the evaluation episodes, or None when off."""
@@ -128,7 +185,7 @@ class Run:
         planner = self.algorithm.planner(i)
         if planner is None:
             return None
-        ev = self._evaluate(planner, "planner")
+        ev = self._evaluate(planner, "planner", record_states=True)
         n = max(planner.decisions, 1)
         return dict(ev, states_per_decision=planner.states_explored / n,
                     sim_calls_per_decision=planner.sim_calls / n)
@@ -138,8 +195,10 @@ class Run:
         tick = tick or _no_tick
         algo = self.algorithm
         algo.tick = tick
-        # The same evaluation episodes under a uniformly random policy: the floor to beat.
+        # The same evaluation episodes under a uniformly random policy: the floor to beat;
+        # and under the optimal policy where it is known: the ceiling.
         floor = self._evaluate(RandomPolicy(self.sim.n_actions))["reward"]
+        optimum = self.optimum()
         for i in range(1, self.config.iterations + 1):
             clock = Stopwatch()
             n_new = algo.collect(i, tick)
@@ -151,8 +210,11 @@ class Run:
                 policy_ev = self._evaluate(algo.policy())
             with clock.part("eval_planner"):
                 planner_ev = self.evaluate_planner(i)
+            with clock.part("exact"):
+                states = planner_ev.pop("states") if planner_ev else None
+                exact = self.exact_diagnostics(i, states)
             yield IterationRecord(i, iteration_metrics(policy_ev, planner_ev, floor, counters,
-                                                       n_new), clock.timing())
+                                                       n_new, optimum, exact), clock.timing())
 
 
 @dataclass
