@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,12 +18,16 @@ from refdop.errors import RefdopError
 
 
 def param(default: Any, doc: str, *, lo: float | None = None, hi: float | None = None,
-          lo_open: bool = False, hi_open: bool = False, choices: tuple[str, ...] = ()) -> Any:
+          lo_open: bool = False, hi_open: bool = False, choices: tuple[str, ...] = (),
+          pattern: tuple[str, str] | None = None) -> Any:
     """A config field: its default, one-line doc and allowed range (kept in metadata).
+    A text field that is not a choice gives `pattern`: (regular expression, its
+    description in words).
 
     Config and every algorithm's own parameters dataclass (refdop.algorithms) declare
     their fields with it, and `Validated` checks them all the same way."""
-    meta = dict(doc=doc, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices)
+    meta = dict(doc=doc, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices,
+                pattern=pattern)
     return field(default=default, metadata=meta)
 
 
@@ -65,8 +70,10 @@ class Config(Validated):
     # --- what the paper leaves open (reasons in PAPER_NOTES.md) -----------------------------
     T: int = _f(10, "policy-execution timesteps per iteration; one search call each (Alg. 1)",
                 lo=1)
-    rollout_cap: int = _f(10, "longest roll-out, in steps, when no terminal state is reached",
-                          lo=1)
+    rollout_cap: int = _f(10, "longest roll-out, in steps, when no terminal state is reached "
+                          "(0: no roll-outs, a leaf is worth 0)", lo=0)
+    rollout_policy: str = _f("greedy", "roll-outs epsilon-greedy on pi^{i-1} ('greedy', Sec. 3.2 "
+                             "step 2c) or uniformly 'random'", choices=("greedy", "random"))
     rollout_eps: float = _f(0.1, "epsilon of the epsilon-greedy roll-out policy on pi^{i-1}",
                             lo=0.0, hi=1.0)
     lambda_step: float = _f(0.05, "lambda_i = min(lambda0 + lambda_step*(i-1), lambda_max)",
@@ -114,6 +121,12 @@ class Config(Validated):
                             "per decision, the same budget for every algorithm", lo=1)
     eval_root: str = _f("mean", "planner's action at the root: best 'mean' backed-up return, "
                         "or most 'visits'", choices=("mean", "visits"))
+    eval_budgets: str = _f("", "after the last iteration, also evaluate the planner with each "
+                           "of these eval_descents, e.g. '1,2,3,5,10,30' (the budget curve)",
+                           pattern=(r"(|[1-9][0-9]{0,3}(,[1-9][0-9]{0,3}){0,15})",
+                                    "'' or up to 16 comma-separated integers in [1, 9999]"))
+    eval_disagreement: bool = _f(False, "record how often the planner's action differs from "
+                                 "one-step lookahead's and from the optimal action")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -127,6 +140,8 @@ def _describe(f: dataclasses.Field) -> str:
     m = f.metadata
     if m["choices"]:
         return "one of " + ", ".join(repr(c) for c in m["choices"])
+    if m.get("pattern"):
+        return m["pattern"][1]
     if f.type in ("bool", bool):
         return "true or false"
     kind = "an integer" if f.type in ("int", int) else "a number"
@@ -145,6 +160,10 @@ def _check(f: dataclasses.Field, v: Any) -> None:
     bad = RefdopError(f"{f.name} must be {_describe(f)}, got {v!r}")
     if m["choices"]:
         if v not in m["choices"]:
+            raise bad
+        return
+    if m.get("pattern"):
+        if not isinstance(v, str) or not re.fullmatch(m["pattern"][0], v):
             raise bad
         return
     if f.type in ("bool", bool):
@@ -198,7 +217,7 @@ def field_names(cls: type = Config) -> list[str]:
 def _parse_value(f: dataclasses.Field, text: str) -> Any:
     """Parse CLI text into the field's type, or raise naming the field and its range."""
     bad = RefdopError(f"{f.name} must be {_describe(f)}, got {text!r}")
-    if f.metadata["choices"]:
+    if f.metadata["choices"] or f.metadata.get("pattern"):
         return text
     if f.type in ("bool", bool):
         low = text.strip().lower()

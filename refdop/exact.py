@@ -202,6 +202,20 @@ class FiniteHorizon:
                               f"got {steps_to_go!r}")
         return self.greedy[steps_to_go, self.table.index(states)].astype(np.int64)
 
+    def q_values(self, states, steps_to_go: int) -> np.ndarray:
+        """Q_n(s, a) = sum_b P(b | a) y_n(s, b) (horizon_values' formula) with n =
+        steps_to_go, for states [K, S] -> float64 [K, A]: the worth of each action when
+        the optimum is followed afterwards."""
+        if not 1 <= steps_to_go <= self.horizon:
+            raise RefdopError(f"steps_to_go must be an integer in [1, {self.horizon}], "
+                              f"got {steps_to_go!r}")
+        t, n = self.table, steps_to_go
+        rows = t.index(states)
+        nxt, r, end = t.next[rows], t.reward[rows], t.terminal_next[rows]
+        y = np.where(end, n * r, r + self.values[n - 1][nxt])  # [K, A]: action b executed
+        A = y.shape[1]
+        return (1.0 - t.noise) * y + (t.noise / A) * y.sum(axis=1, keepdims=True)
+
     @property
     def mean_optimum(self) -> float:
         """mean over the support of Delta of V_H(s): the best mean evaluation reward."""

@@ -9,6 +9,7 @@ refdop.experiment.harness drives an algorithm through one run like this:
         algo.end_iteration(i)                    # fix this iteration's policy pi^i
         evaluate(algo.policy())                  # the greedy policy
         evaluate(algo.planner(i))                # the algorithm acting as a planner
+        (after the last: algo.planner(I, d) for each budget d of config.eval_budgets)
         metrics = algo.counters() + evaluation   # one results.jsonl line
     save(algo.checkpoint())
 
@@ -94,9 +95,10 @@ class Algorithm(ABC):
     def policy(self):
         """The greedy policy of the latest iteration: `act(states [K, ...], rng) -> int64 [K]`."""
 
-    def planner(self, i: int):
-        """The algorithm acting as a planner at iteration i (refdop.agent.planner), or None
-        when its planner is its policy."""
+    def planner(self, i: int, descents: int | None = None):
+        """The algorithm acting as a planner at iteration i (refdop.agent.planner), with a
+        budget of `descents` per decision (None: config.eval_descents), or None when its
+        planner is its policy."""
         return None
 
     @abstractmethod

@@ -146,7 +146,7 @@ class Algorithm1(Algorithm):
         roll-out policy with its rows (qr, shared when it is the same function)."""
         learner, A = self.learner, self.sim.n_actions
         q = QRows(learner.q_fn, A, self.sim) if learner.q_fn is not None else None
-        roll = learner.rollout()
+        roll = learner.rollout() if self.config.rollout_policy == "greedy" else Rollout("random")
         if roll.kind != "q" or (q is not None and roll.q_fn == learner.q_fn):
             return q, roll.kind, None
         return q, roll.kind, QRows(roll.q_fn, A, self.sim)
@@ -196,12 +196,15 @@ class Algorithm1(Algorithm):
                     candidates_mean=s.candidates_mean(), lam=self.lam,
                     **self.learner.counters())
 
-    def planner(self, i):
+    def planner(self, i, descents=None):
         """UCT_DOP from every decision state with the learner's Q of iteration i and
-        lambda_i, a fresh tree and config.eval_descents descents (refdop.agent.planner)."""
+        lambda_i, a fresh tree and `descents` (config.eval_descents) descents
+        (refdop.agent.planner)."""
         c = self.config
         q_fn, roll = self.learner.planning()
-        params = SearchParams.from_config(c, descents=c.eval_descents)
+        if c.rollout_policy == "random":
+            roll = Rollout("random")
+        params = SearchParams.from_config(c, descents=descents or c.eval_descents)
         return SearchPlanner(self.sim, self.rule, params, q_fn, self.lam, roll.kind,
                              self.search.tree if roll.kind == "tree" else None, c.eval_root)
 

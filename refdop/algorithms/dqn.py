@@ -259,7 +259,7 @@ class DQN(Algorithm):
     def policy(self):
         return self._greedy
 
-    def planner(self, i):
+    def planner(self, i, descents=None):
         return GreedyPlanner(self.policy())
 
     def counters(self):

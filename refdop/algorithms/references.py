@@ -44,7 +44,7 @@ class OneStep(_NoTraining):
     def policy(self):
         return OneStepPlanner(self.sim)
 
-    def planner(self, i):
+    def planner(self, i, descents=None):
         return OneStepPlanner(self.sim)
 
 
@@ -54,7 +54,7 @@ class Optimal(_NoTraining):
     def policy(self):
         return OptimalPlanner(self.sim, self.config.eval_horizon)
 
-    def planner(self, i):
+    def planner(self, i, descents=None):
         return OptimalPlanner(self.sim, self.config.eval_horizon)
 
 

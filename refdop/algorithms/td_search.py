@@ -359,9 +359,9 @@ class TDSearch(Algorithm):
     def q_values(self, states):
         return self._policy.q(states)
 
-    def planner(self, i):
+    def planner(self, i, descents=None):
         return TDSearchPlanner(self.sim, self.features, self._policy.w, self.config,
-                               self.params, self.config.eval_descents)
+                               self.params, descents or self.config.eval_descents)
 
     def counters(self):
         return dict(states_explored=self.explored.total,

@@ -26,8 +26,9 @@ def start_states(sim, n: int, seq: np.random.SeedSequence) -> np.ndarray:
     return np.stack([sim.reset(rng) for _ in range(n)])
 
 
-#: child streams of the evaluation seed: start states, noise, and one per kind of actor
-EVAL_CHILDREN = ("starts", "noise", "policy", "planner")
+#: child streams of the evaluation seed: start states, noise, one per kind of actor, and
+#: the reference planners' of refdop.experiment.probe
+EVAL_CHILDREN = ("starts", "noise", "policy", "planner", "probe")
 
 
 def evaluate(sim, policy, episodes: int, horizon: int, seq: np.random.SeedSequence,
@@ -47,7 +48,7 @@ def evaluate(sim, policy, episodes: int, horizon: int, seq: np.random.SeedSequen
         states: with record_states, the distinct states the episodes were in when they
             acted, [n, *state_shape] (the evaluation states the diagnostics read).
     """
-    if actor not in EVAL_CHILDREN[2:]:
+    if actor not in EVAL_CHILDREN[2:4]:
         raise RefdopError(f"actor must be 'policy' or 'planner', got {actor!r}")
     kids = children(seq, len(EVAL_CHILDREN))
     starts_seq, noise_seq, policy_seq = kids[0], kids[1], kids[EVAL_CHILDREN.index(actor)]

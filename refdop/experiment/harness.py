@@ -75,7 +75,11 @@ def iteration_metrics(policy_ev: dict, planner_ev: dict | None, floor: float, co
         episodes and noise draws; gap_closed = (reward - random) / (optimal - random);
     exact_<field>_<set>: Q of the iteration's policy against Q*_gamma (EXACT_FIELDS over
         the states its training visited and the evaluation's states; None without Q or
-        without an exact solver).
+        without an exact solver);
+    planner_vs_onestep, planner_vs_optimal: with config.eval_disagreement, the shares of
+        the planner's decisions that differ from the reference planners'
+        (refdop.experiment.probe); budget_curve (set by Run.iterations, at the last
+        iteration): the planner at each of config.eval_budgets (Run.budget_curve).
     """
     head = planner_ev if planner_ev is not None else policy_ev
     m = dict(reward=head["reward"], reward_std=head["reward_std"], success=head["success"],
@@ -93,6 +97,8 @@ def iteration_metrics(policy_ev: dict, planner_ev: dict | None, floor: float, co
             m[f"{name}_{k}"] = None if ev is None else ev[k]
     m["planner_states"] = None if planner_ev is None else planner_ev["states_per_decision"]
     m["planner_sim_calls"] = None if planner_ev is None else planner_ev["sim_calls_per_decision"]
+    for k in ("planner_vs_onestep", "planner_vs_optimal"):
+        m[k] = None if planner_ev is None else planner_ev.get(k)
     return m
 
 
@@ -178,17 +184,48 @@ class Run:
             out[name] = diagnose_config(q, solution.q_star.rows(states), self.config, i)
         return out
 
-    def evaluate_planner(self, i: int) -> dict | None:
-        """The algorithm acting as a planner on the evaluation episodes, or None when off."""
+    def evaluate_planner(self, i: int, descents: int | None = None,
+                         probe: bool = False) -> dict | None:
+        """The algorithm acting as a planner on the evaluation episodes (with `descents`
+        per decision; None: config.eval_descents), or None when off. With `probe`, also
+        its disagreement with the reference planners (refdop.experiment.probe)."""
         if not self.config.eval_planner:
             return None
-        planner = self.algorithm.planner(i)
+        planner = self.algorithm.planner(i, descents)
         if planner is None:
             return None
+        if probe:
+            from refdop.experiment.evaluate import EVAL_CHILDREN
+            from refdop.experiment.probe import DisagreementProbe
+            from refdop.seeding import children
+
+            seq = children(self.streams.evaluation, len(EVAL_CHILDREN))[-1]
+            solution = self.exact()
+            planner = DisagreementProbe(planner, self.sim, self.config.eval_horizon, seq,
+                                        solution.finite if solution is not None else None)
         ev = self._evaluate(planner, "planner", record_states=True)
         n = max(planner.decisions, 1)
-        return dict(ev, states_per_decision=planner.states_explored / n,
-                    sim_calls_per_decision=planner.sim_calls / n)
+        out = dict(ev, states_per_decision=planner.states_explored / n,
+                   sim_calls_per_decision=planner.sim_calls / n)
+        if probe:
+            out.update(planner.shares())
+        return out
+
+    def budget_curve(self, i: int) -> list[dict] | None:
+        """The planner of iteration i at every budget of config.eval_budgets: [{descents,
+        reward, reward_std, states_per_decision, sim_calls_per_decision}], or None."""
+        budgets = [int(d) for d in self.config.eval_budgets.split(",") if d]
+        if not budgets or not self.config.eval_planner:
+            return None
+        out = []
+        for d in budgets:
+            ev = self.evaluate_planner(i, d)
+            if ev is None:
+                return None
+            out.append(dict(descents=d, reward=ev["reward"], reward_std=ev["reward_std"],
+                            states_per_decision=ev["states_per_decision"],
+                            sim_calls_per_decision=ev["sim_calls_per_decision"]))
+        return out
 
     def iterations(self, tick: Callable[[], None] | None = None) -> Iterator[IterationRecord]:
         """Run every iteration, yielding its record; `tick()` is called inside iterations."""
@@ -209,12 +246,16 @@ class Run:
             with clock.part("eval_policy"):
                 policy_ev = self._evaluate(algo.policy())
             with clock.part("eval_planner"):
-                planner_ev = self.evaluate_planner(i)
+                planner_ev = self.evaluate_planner(i, probe=self.config.eval_disagreement)
             with clock.part("exact"):
                 states = planner_ev.pop("states") if planner_ev else None
                 exact = self.exact_diagnostics(i, states)
-            yield IterationRecord(i, iteration_metrics(policy_ev, planner_ev, floor, counters,
-                                                       n_new, optimum, exact), clock.timing())
+            m = iteration_metrics(policy_ev, planner_ev, floor, counters, n_new, optimum, exact)
+            m["budget_curve"] = None
+            if i == self.config.iterations:
+                with clock.part("budgets"):
+                    m["budget_curve"] = self.budget_curve(i)
+            yield IterationRecord(i, m, clock.timing())
 
 
 @dataclass
