@@ -71,24 +71,24 @@ def register_kernels(consts_type: type, step, key, terminal) -> None:
     def mine(consts) -> bool:
         return isinstance(consts, types.BaseNamedTuple) and consts.instance_class is consts_type
 
-    # The overloads are the kernels' own Python bodies, inlined into the jitted caller: a
-    # call per step would cost a reference-count pair per array argument.
-    py = [getattr(f, "py_func", f) for f in (step, key, terminal)]
-
+    # Each overload is a function of its own that calls the kernel: an overload that
+    # returned the kernel's own Python body would be cached in the kernel's cache slot
+    # (same file, name and line) without the kernel's Python wrapper, and a later call of
+    # the kernel from Python would load it and crash.
     @overload(sim_step, jit_options={"cache": True})
     def _step(consts, state, a, u0, u1, out):
         if mine(consts):
-            return py[0]
+            return lambda consts, state, a, u0, u1, out: step(consts, state, a, u0, u1, out)
 
     @overload(sim_key, jit_options={"cache": True})
     def _key(consts, state):
         if mine(consts):
-            return py[1]
+            return lambda consts, state: key(consts, state)
 
     @overload(sim_terminal, jit_options={"cache": True})
     def _terminal(consts, state):
         if mine(consts):
-            return py[2]
+            return lambda consts, state: terminal(consts, state)
 
 
 @njit(cache=True)

@@ -148,8 +148,9 @@ def fetch_components(c, s):
     do2 = 0.0
     for i in range(3):
         p = c.origin[i] + c.step * s[i]
-        dt2 += (p - c.goal[i]) ** 2
-        do2 += (p - c.centre[i]) ** 2
+        dg, dc = p - c.goal[i], p - c.centre[i]
+        dt2 += dg * dg  # not ** 2: NumPy's pow, without the JIT, differs in the last bit
+        do2 += dc * dc
     dt = math.sqrt(dt2)
     phi = abs(s[3] - c.dims[3] // 2) * c.angle_step  # |pitch|
     psi = abs(s[4] - c.dims[4] // 2) * c.angle_step  # |yaw|
