@@ -1,291 +1,350 @@
-"""The paper's claims (Sec. 4.2-4.4), each judged by explicit rules on our numbers.
+"""The paper's claims (Sec. 4.2-4.4 and the learning of Fig. 3-5), as statistical tests.
 
-A claim is the paper's words (verbatim from the LaTeX source) and a list of checks.
-Every check compares final-iteration numbers over seeds (mean and population std)
-and gives a level: 2 reproduced, 1 partly, 0 not. A claim is reproduced when all its
-checks are, not reproduced when none is even partly, and partly otherwise; a claim
-whose algorithms did not run is "not tested". The rules, with their constants:
+Each claim is one or more full sentences of the paper, verbatim from its LaTeX source,
+split into parts (reward, states, success, learning, ...). A part is one assertion
+about a per-seed statistic x_s of a pair of algorithms (refdop.reproduce.paired: every
+algorithm of one seed meets the same evaluation episodes), decided by a paired t-test:
 
-    comparable(a, b)   |R_a - R_b| <= s            2;  <= 2 s   1;  else 0
-    higher(a, b)       R_a - R_b > s               2;  > 0      1;  else 0
-                       where s = sqrt((std_a^2 + std_b^2) / 2), the pooled std
-    fewer by about x   saving = 1 - S_a / S_b:  |saving - x| <= ABOUT   2;  saving > 0   1
-    more by about x    excess = S_a / S_b - 1:  |excess - x| <= ABOUT   2;  excess > 0   1
-    slightly fewer     0 < saving <= SLIGHTLY   2;  -SIMILAR <= saving <= 0 or more   1
-    similar states     |S_a / S_b - 1| <= SIMILAR   2;  <= 2 SIMILAR   1
-    fewer              saving > FEWER   2;  saving > 0   1
-    fewest             S_a below every other algorithm's   2;  below more than half   1
-    fails early        planner success < SUCCEEDS at each of the first FIRST iterations
-                       2 (all), 1 (some), 0 (none)
-    beats early        higher(a, b) at each of the first FIRST iterations: the lowest level
+    higher / lower       one-sided, H1: mean(x) > 0, or < 0
+    comparable           TOST, H1: -COMPARABLE < mean(R_a - R_b) < COMPARABLE
+    about x% fewer/more  TOST on the per-seed saving 1 - S_a/S_b (or excess S_a/S_b - 1):
+                         H1: x - ABOUT < mean < x + ABOUT
+    slightly fewer       TOST on the saving: H1: 0 < mean < SLIGHTLY
+    similar number       TOST on log(S_a/S_b): H1: |mean| < log(1 + SIMILAR)
+    fewer / more states  one-sided on log(S_a/S_b)
+    improves             one-sided on R(last iteration) - R(iteration 1) of one algorithm
 
-R is the headline reward (the planner's, stats.planner_reward), S the cumulative
-explored states of the run's training (states_explored), both at the last iteration.
+Each part has two p-values: that it holds (H1 above) and that the data contradict it (the
+opposite: the other one-sided test; for an interval, the mean outside it). Its p is
+min(1, 2 min(p_holds, p_contradicted)), and Holm's correction at ALPHA runs over the
+parts of every claim of every task judged together; a part whose adjusted p is at most
+ALPHA holds or is contradicted, whichever p was the smaller, and is not shown otherwise.
+
+A claim is reproduced when every testable part holds; not reproduced when a part is
+contradicted or a core part does not hold; partly when its core parts hold and some
+other part is only not shown; untestable here when no part can be measured (the reason
+is given); not tested when an algorithm it needs did not run or fewer than 2 seeds did.
+
+Why a t-test and not the exact Wilcoxon signed-rank test (refdop.reproduce.paired has
+both; the report shows Wilcoxon's p beside each part): with the paper's 10 seeds the
+smallest one-sided p Wilcoxon can give is 2^-10 = 0.00098, and Holm's first threshold
+over the ~35 parts is 0.05 / 35 / 2 = 0.0007 per side, so with Wilcoxon no part could
+ever hold. Each per-seed number is a mean over 20 evaluation episodes, which makes the
+t-test's normal errors a fair model.
+
+The margins, fixed from the paper's words and the reward's scale before the held-out
+data (benchmarks/bench_claims_heldout.py), one per word of the paper:
+
+    COMPARABLE = 1.0  every task's reward is in [0, 1] per step over the 20-step
+                      evaluation, so 1.0 is one step's full reward, 5% of the most an
+                      algorithm can score. One margin for all tasks, as the paper uses one
+                      word; on handover, where every planner scores 3-5, it is the larger
+                      share of the scores.
+    ABOUT = 0.15      the paper equates "typically half" with "~45%": 15 points is three
+                      times its own slack, the farthest a reader still calls "about 45%".
+    SIMILAR = 0.20    a factor of 1.2 either way: bars of a figure that look the same.
+    SLIGHTLY = 0.25   "slightly reduced": fewer, by less than a quarter.
+    FIRST = 3         "first / initial / few iterations": iterations 1-3, the first three
+                      of nav's 10 and fetch's 7 (all of handover's 3).
+
+Only algorithms whose registry role is 'paper' are ever a claim's subject or comparator
+("every other algorithm" is refdop.algorithms.paper_algos(task)); reference planners and
+diagnostics may appear in the tables, never in a verdict.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable
-from dataclasses import dataclass
-
-import numpy as np
+from dataclasses import dataclass, replace
 
 from refdop import algorithms
-from refdop.reproduce.stats import Series
 
-ABOUT = 0.15     # "about x%": within 15 percentage points of x
-SLIGHTLY = 0.25  # "slightly fewer": at most 25% fewer
-SIMILAR = 0.20   # "similar number": within 20%; partly within 40%
-FEWER = 0.10     # "fewer": more than 10% fewer
-SUCCEEDS = 0.5   # "completes the task": reaches the goal in at least half of the episodes
-FIRST = 3        # "the first iterations": iterations 1 .. min(FIRST, I)
+ALPHA = 0.05
+COMPARABLE = 1.0
+ABOUT = 0.15
+SIMILAR = 0.20
+SLIGHTLY = 0.25
+FIRST = 3
 
-VERDICTS = {2: "reproduced", 1: "partly", 0: "not reproduced", None: "not tested"}
+EACH, ALL = "*each*", "*all*"  # b of a part: one part per other algorithm, or all at once
+VERDICTS = ("reproduced", "partly", "not reproduced", "untestable here", "not tested")
+MEASURES = ("diff", "log-ratio", "saving", "excess", "gain", "over-floor")
+TESTS = ("greater", "less", "within", "none")
 
 
 @dataclass(frozen=True)
-class Check:
-    """One rule applied: its level (2, 1, 0), our numbers, and why, in a clause each."""
+class Part:
+    """One measurable assertion of a claim (see the module docstring).
 
-    level: int
-    ours: str
-    why: str
+    name: its topic ('reward', 'states', 'success', 'learning', 'policy', 'samples', ...).
+    says: the assertion in words; {a} and {b} stand for the algorithms' labels.
+    a: the subject algorithm. b: the other algorithm, EACH or ALL (the other algorithms
+        of the task's figure), or '' for a's own numbers ('gain', 'over-floor').
+    measure: x_s = A - B ('diff'), log(A / B), 1 - A / B ('saving'), A / B - 1 ('excess'),
+        A(last) - A(iteration 1) ('gain'), A - the random policy's reward ('over-floor').
+    test: 'greater' (H1: mean(x) > lo), 'less' (mean < hi), 'within' (lo < mean < hi),
+        'none' for an untestable part, whose reason is `untestable`.
+    col, when: the Series column, and 'last', or 'first' (the mean of iterations 1-FIRST).
+    core: the claim stands or falls with it.
+    """
 
+    name: str
+    says: str
+    a: str = ""
+    b: str = ""
+    measure: str = "diff"
+    test: str = "greater"
+    lo: float = 0.0
+    hi: float = 0.0
+    col: str = "reward"
+    when: str = "last"
+    core: bool = True
+    untestable: str = ""
 
-def _L(algo: str) -> str:
-    return algorithms.label(algo)
+    def __post_init__(self) -> None:
+        if self.measure not in MEASURES or self.test not in TESTS:
+            raise ValueError(f"part {self.name!r}: measure must be one of {MEASURES} and "
+                             f"test one of {TESTS}")
+        if (self.test == "none") != bool(self.untestable):
+            raise ValueError(f"part {self.name!r}: an untestable part gives its reason, "
+                             "and only it")
 
+    @property
+    def center(self) -> float:
+        """The claimed value of mean(x): the bound, or the middle of the interval."""
+        return {"greater": self.lo, "less": self.hi}.get(self.test, (self.lo + self.hi) / 2)
 
-def _r(s: Series, i: int = -1) -> tuple[float, float]:
-    return float(s.mean("reward")[i]), float(s.std("reward")[i])
-
-
-def _states(s: Series) -> float:
-    return float(s.mean("states")[-1])
-
-
-def _pm(m: float, sd: float) -> str:
-    return f"{m:.2f} ± {sd:.2f}"
-
-
-def _pooled(sa: float, sb: float) -> float:
-    return math.sqrt((sa * sa + sb * sb) / 2)
-
-
-def comparable(a: Series, b: Series) -> Check:
-    (ra, sa), (rb, sb) = _r(a), _r(b)
-    d, s = abs(ra - rb), _pooled(sa, sb)
-    level = 2 if d <= s else 1 if d <= 2 * s else 0
-    within = {2: "within one pooled std", 1: "more than one pooled std but within two",
-              0: "more than two pooled std"}[level]
-    return Check(level, f"reward {_L(a.algo)} {_pm(ra, sa)}, {_L(b.algo)} {_pm(rb, sb)}",
-                 f"the rewards differ by {d:.2f}, {within} ({s:.2f})")
-
-
-def higher(a: Series, b: Series, i: int = -1) -> Check:
-    (ra, sa), (rb, sb) = _r(a, i), _r(b, i)
-    d, s = ra - rb, _pooled(sa, sb)
-    level = 2 if d > s else 1 if d > 0 else 0
-    why = {2: f"{_L(a.algo)}'s reward is higher by {d:.2f}, more than one pooled std "
-              f"({s:.2f})",
-           1: f"{_L(a.algo)}'s reward is higher by only {d:.2f}, within one pooled std "
-              f"({s:.2f})",
-           0: f"{_L(a.algo)}'s reward is not higher than {_L(b.algo)}'s ({d:+.2f})"}[level]
-    return Check(level, f"reward {_L(a.algo)} {_pm(ra, sa)}, {_L(b.algo)} {_pm(rb, sb)}", why)
+    def text(self) -> str:
+        names = [self.b] if isinstance(self.b, str) else list(self.b)
+        return self.says.format(a=algorithms.label(self.a),
+                                b=", ".join(algorithms.label(n) for n in names if n))
 
 
-def _ratio(a: Series, b: Series) -> tuple[float, str]:
-    Sa, Sb = _states(a), _states(b)
-    ratio = Sa / Sb if Sb > 0 else math.inf
-    return ratio, f"states {_L(a.algo)} {Sa:.0f}, {_L(b.algo)} {Sb:.0f}"
+def _when(when: str) -> str:
+    return f"in iterations 1-{FIRST}" if when == "first" else "at the last iteration"
 
 
-def fewer_by_about(a: Series, b: Series, x: float) -> Check:
-    ratio, ours = _ratio(a, b)
-    saving = 1 - ratio
-    level = 2 if abs(saving - x) <= ABOUT else 1 if saving > 0 else 0
-    why = {2: f"{saving:.0%} fewer states, within {ABOUT * 100:.0f} points of {x:.0%}",
-           1: f"{saving:.0%} fewer states: fewer, but not within {ABOUT * 100:.0f} points "
-              f"of {x:.0%}",
-           0: f"{-saving:.0%} more states, not fewer"}[level]
-    return Check(level, ours, why)
+def higher(a, b, col="reward", when="last", core=True, name=None) -> Part:
+    what = {"reward": "reward", "success": "success rate", "policy": "greedy policy's "
+            "reward"}.get(col, col)
+    return Part(name or col, f"{{a}}'s {what} is higher than {{b}}'s {_when(when)}", a, b,
+                col=col, when=when, core=core)
 
 
-def more_by_about(a: Series, b: Series, x: float) -> Check:
-    ratio, ours = _ratio(a, b)
-    excess = ratio - 1
-    level = 2 if abs(excess - x) <= ABOUT else 1 if excess > 0 else 0
-    why = {2: f"{excess:.0%} more states, within {ABOUT * 100:.0f} points of {x:.0%}",
-           1: f"{excess:.0%} more states: more, but not within {ABOUT * 100:.0f} points "
-              f"of {x:.0%}",
-           0: f"{-excess:.0%} fewer states, not more"}[level]
-    return Check(level, ours, why)
+def lower(a, b, col="reward", when="last", core=True, name=None) -> Part:
+    p = higher(a, b, col, when, core, name)
+    return replace(p, says=p.says.replace("higher", "lower"), test="less")
 
 
-def slightly_fewer(a: Series, b: Series) -> Check:
-    ratio, ours = _ratio(a, b)
-    saving = 1 - ratio
-    if 0 < saving <= SLIGHTLY:
-        return Check(2, ours, f"{saving:.0%} fewer states, at most {SLIGHTLY:.0%}")
-    if saving > SLIGHTLY:
-        return Check(1, ours, f"{saving:.0%} fewer states: more than slightly fewer")
-    if saving >= -SIMILAR:
-        return Check(1, ours, f"{-saving:.0%} more states: about as many, not fewer")
-    return Check(0, ours, f"{-saving:.0%} more states, not fewer")
+def comparable(a, b, core=True) -> Part:
+    return Part("reward", f"{{a}}'s and {{b}}'s rewards are comparable (their difference "
+                f"within ±{COMPARABLE:g})", a, b, test="within", lo=-COMPARABLE,
+                hi=COMPARABLE, core=core)
 
 
-def similar_states(a: Series, b: Series) -> Check:
-    ratio, ours = _ratio(a, b)
-    d = abs(ratio - 1)
-    level = 2 if d <= SIMILAR else 1 if d <= 2 * SIMILAR else 0
-    word = {2: "within", 1: "not within", 0: "not within"}[level]
-    return Check(level, ours, f"the state counts differ by {d:.0%}, {word} "
-                              f"{SIMILAR:.0%}" + (f" (but within {2 * SIMILAR:.0%})"
-                                                  if level == 1 else ""))
+def fewer_states(a, b, core=True, col="states", name="states") -> Part:
+    return Part(name, "{a} explores fewer states than {b}" if col == "states" else
+                f"{{a}} trains on fewer samples than {{b}} {_when('first')}", a, b,
+                "log-ratio", "less", col=col, when="last" if col == "states" else "first",
+                core=core)
 
 
-def fewer(a: Series, b: Series) -> Check:
-    ratio, ours = _ratio(a, b)
-    saving = 1 - ratio
-    level = 2 if saving > FEWER else 1 if saving > 0 else 0
-    why = {2: f"{saving:.0%} fewer states", 1: f"only {saving:.0%} fewer states",
-           0: f"{-saving:.0%} more states, not fewer"}[level]
-    return Check(level, ours, why)
+def more_states(a, b, core=True) -> Part:
+    return Part("states", "{a} explores more states than {b}", a, b, "log-ratio", "greater",
+                col="states", core=core)
 
 
-def fewest(a: Series, others: list[Series]) -> Check:
-    Sa = _states(a)
-    more = [o for o in others if _states(o) > Sa]
-    low = min(others, key=_states)
-    ours = f"states {_L(a.algo)} {Sa:.0f}, next fewest {_L(low.algo)} {_states(low):.0f}"
-    level = 2 if len(more) == len(others) else 1 if len(more) > len(others) / 2 else 0
-    why = {2: f"the fewest of the {len(others) + 1} algorithms",
-           1: f"fewer than {len(more)} of the other {len(others)}, not the fewest",
-           0: f"fewer than only {len(more)} of the other {len(others)}"}[level]
-    return Check(level, ours, why)
+def about(a, b, x, fewer=True, core=False) -> Part:
+    word = "fewer" if fewer else "more"
+    return Part("states", f"{{a}} explores about {x:.0%} {word} states than {{b}} (within "
+                f"±{ABOUT * 100:.0f} points)", a, b, "saving" if fewer else "excess",
+                "within", x - ABOUT, x + ABOUT, col="states", core=core)
 
 
-def _first(s: Series) -> int:
-    return min(FIRST, s.iterations)
+def slightly_fewer(a, b, core=True) -> Part:
+    return Part("states", f"{{a}} explores slightly fewer states than {{b}} (between 0 and "
+                f"{SLIGHTLY:.0%} fewer)", a, b, "saving", "within", 0.0, SLIGHTLY,
+                col="states", core=core)
 
 
-def fails_early(a: Series) -> Check:
-    k = _first(a)
-    succ = a.mean("success")[:k]
-    fails = int(np.sum(succ < SUCCEEDS))
-    level = 2 if fails == k else 1 if fails else 0
-    ours = f"{_L(a.algo)} success in iterations 1-{k}: " + ", ".join(f"{x:.0%}" for x in succ)
-    why = {2: f"below {SUCCEEDS:.0%} in each of them",
-           1: f"below {SUCCEEDS:.0%} in {fails} of them",
-           0: f"at least {SUCCEEDS:.0%} in each of them"}[level]
-    return Check(level, ours, f"{_L(a.algo)} {why}")
+def similar_states(a, b, core=True) -> Part:
+    m = math.log1p(SIMILAR)
+    return Part("states", f"{{a}} and {{b}} explore a similar number of states (within a "
+                f"factor {1 + SIMILAR:g})", a, b, "log-ratio", "within", -m, m, col="states",
+                core=core)
 
 
-def beats_early(a: Series, b: Series) -> Check:
-    k = min(_first(a), _first(b))
-    checks = [higher(a, b, i) for i in range(k)]
-    level = min(c.level for c in checks)
-    ra, rb = a.mean("reward")[:k], b.mean("reward")[:k]
-    ours = (f"reward in iterations 1-{k}: {_L(a.algo)} " + ", ".join(f"{x:.2f}" for x in ra)
-            + f"; {_L(b.algo)} " + ", ".join(f"{x:.2f}" for x in rb))
-    why = {2: "higher by more than one pooled std in each",
-           1: "higher in mean in each, but not always by one pooled std",
-           0: "not higher in every one of them"}[level]
-    return Check(level, ours, f"{_L(a.algo)}'s reward is {why}")
+def improves(a, col="reward", core=True) -> Part:
+    what = "planner's reward (the figure's)" if col == "reward" else "greedy policy's reward"
+    return Part("learning", f"{{a}}'s {what} is higher at the last iteration than at the "
+                "first", a, "", "gain", "greater", col=col, core=core)
+
+
+def effective(a, core=True) -> Part:
+    return Part("policy", "{a}'s greedy policy is effective: its reward is above a uniformly "
+                "random policy's on the same episodes", a, "", "over-floor", "greater",
+                col="policy", core=core)
+
+
+def untestable(name, says, reason) -> Part:
+    return Part(name, says, test="none", untestable=reason, core=False)
 
 
 @dataclass(frozen=True)
 class Claim:
-    """The paper's words on `task` (LaTeX, verbatim), the algorithms they need, the checks."""
+    """The paper's words on `task` (full sentences, LaTeX, verbatim), where they are, a
+    short name for compact tables, and the parts (templates: EACH and ALL are expanded
+    over the task's paper algorithms by `parts_of`)."""
 
+    key: str
     task: str
+    where: str
+    short: str
     words: str
-    needs: tuple[str, ...]
-    checks: Callable[[dict[str, Series]], list[Check]]
+    parts: tuple[Part, ...]
+    untestable: str = ""  # the reason, when the whole claim cannot be measured here
+    note: str = ""  # what is known of the mechanism (no numbers: they are the parts')
 
 
-def _others(runs: dict[str, Series], algo: str) -> list[Series]:
-    return [s for a, s in runs.items() if a != algo]
+TRADE_OFF = untestable("trade-off", "DQN and TD-search show a good trade-off between explored "
+                       "states and reward", "no criterion: the paper does not say which "
+                       "trade-off is good")
+LEARNING = (r"\dop{} builds on $Q$-CP~\cite{Riccio2018}, which is an iterative algorithm that, "
+            r"at each iteration $i$, (1) generates a new policy $\pi_i$ which improves "
+            r"$\pi_{i-1}$ and (2) learns action values that are used at planning time to "
+            r"reduce the search space.")
+
+
+def _learning(task: str) -> Claim:
+    return Claim(f"{task}-learning", task, "Sec. 3.2, Fig. " + {"nav": "3", "fetch": "4",
+                 "handover": "5"}[task], "DOP's reward improves over the iterations",
+                 LEARNING, (improves("dop"), improves("dop", "policy")),
+                 note="learning needs training to exhaustion (`passes`, Ambiguity 18): with "
+                 "one pass per UPDATE DOP's nav planner does not improve "
+                 "(docs/readings-nav.md)")
 
 
 CLAIMS = (
-    Claim("nav", r"if we consider \textit{vanilla-UCT} and \dop{} the algorithms report "
-          r"comparable cumulative rewards. However, our algorithm is able to generate a "
+    Claim("nav-vanilla", "nav", "Sec. 4.2", "DOP vs vanilla-UCT: comparable reward, ~45% "
+          "fewer states",
+          r"On the other hand, if we consider \textit{vanilla-UCT} and \dop{} the algorithms "
+          r"report comparable cumulative rewards. However, our algorithm is able to generate a "
           r"competitive policy with a reduced number of explored states -- typically half the "
-          r"number of \textit{vanilla-UCT} ($\sim$45\% lower).", ("dop", "vanilla-uct"),
-          lambda r: [comparable(r["dop"], r["vanilla-uct"]),
-                     fewer_by_about(r["dop"], r["vanilla-uct"], 0.45)]),
-    Claim("nav", r"$Q$-CP obtains a lower cumulative reward while visiting a slightly reduced "
-          r"number of states with respect to \dop.", ("qcp", "dop"),
-          lambda r: [higher(r["dop"], r["qcp"]), slightly_fewer(r["qcp"], r["dop"])]),
-    Claim("nav", r"\textit{random-UCT} reports a low number of explored states -- since it only "
+          r"number of \textit{vanilla-UCT} ($\sim$45\% lower).",
+          (comparable("dop", "vanilla-uct"), fewer_states("dop", "vanilla-uct"),
+           about("dop", "vanilla-uct", 0.45)),
+          note="the rewards depend on the planner's budget: at 10 or 30 descents per decision "
+          "every nav planner saturates and their differences vanish (docs/readings-nav.md)"),
+    Claim("nav-qcp", "nav", "Sec. 4.2", "Q-CP: lower reward, slightly fewer states than DOP",
+          r"$Q$-CP obtains a lower cumulative reward while visiting a slightly reduced number "
+          r"of states with respect to \dop.",
+          (lower("qcp", "dop"), slightly_fewer("qcp", "dop")),
+          note="a table knows nothing of unseen states: every action ties there and Eq. 2 "
+          "admits all of them, so Q-CP expands as vanilla-UCT does (PAPER_NOTES.md, section "
+          "6)"),
+    Claim("nav-random", "nav", "Sec. 4.2", "random-UCT: the fewest states, performs poorly",
+          r"The results show different behaviors for each of the algorithm: "
+          r"\textit{random-UCT} reports a low number of explored states -- since it only "
           r"expands one random action at each UCT iteration -- but, as expected, it performs "
-          r"poorly.", ("random-uct", "dop", "vanilla-uct"),
-          lambda r: [fewest(r["random-uct"], _others(r, "random-uct")),
-                     higher(r["dop"], r["random-uct"]),
-                     higher(r["vanilla-uct"], r["random-uct"])]),
-    Claim("nav", r"even if both DQN and TD-search present a good trade-off between number of "
-          r"explored states and performance, they are not able to complete the task since "
-          r"initial iterations.", ("dqn", "td-search"),
-          lambda r: [fails_early(r["dqn"]), fails_early(r["td-search"])]),
-    Claim("fetch", r"Still, \textit{vanilla-UCT} shows comparable rewards, but the number of "
-          r"explored states for this algorithm is $\sim$65\% larger than \dop{}.",
-          ("vanilla-uct", "dop"),
-          lambda r: [comparable(r["vanilla-uct"], r["dop"]),
-                     more_by_about(r["vanilla-uct"], r["dop"], 0.65)]),
-    Claim("fetch", r"since first iterations and with a reduced set of training samples, \dop{} "
-          r"is able to outperform other algorithms that need a huge training set to learn "
-          r"competitive policies, e.g. DQN.", ("dop", "dqn"),
-          lambda r: [beats_early(r["dop"], r["dqn"])]),
-    Claim("handover", r"when comparing \dop{} against $Q$-CP we notice a similar number of "
-          r"explored states while \dop{} obtains higher cumulative rewards.", ("dop", "qcp"),
-          lambda r: [similar_states(r["dop"], r["qcp"]), higher(r["dop"], r["qcp"])]),
-    Claim("handover", r"As expected, \dop{} preserves the same improvements over the "
-          r"\textit{vanilla-UCT}", ("dop", "vanilla-uct"),
-          lambda r: [fewer(r["dop"], r["vanilla-uct"])]),
+          r"poorly.",
+          (fewer_states("random-uct", ALL), lower("random-uct", "dop"),
+           lower("random-uct", "vanilla-uct")),
+          note="with nav's shaped reward a few roll-outs from a handful of random actions "
+          "already tell a good action from a bad one; random-UCT plans about as well as "
+          "vanilla-UCT at every budget tried (docs/readings-nav.md)"),
+    Claim("nav-competitive", "nav", "Sec. 4.2", "DQN, TD-search: no competitive policy early",
+          r"Similarly, TD-search and DQN show a good trade-off between number explored states "
+          r"and cumulative reward, however, they are not able to generate competitive policies "
+          r"with few iterations and a reduced number of training samples.",
+          (TRADE_OFF, lower("dqn", "dop", when="first"), lower("td-search", "dop", when="first"),
+           lower("dqn", "dop", core=False), lower("td-search", "dop", core=False))),
+    Claim("nav-complete", "nav", "Sec. 4.2", "DQN, TD-search: do not complete the task early",
+          r"Finally, it is worth highlighting that, even if both DQN and TD-search present a "
+          r"good trade-off between number of explored states and performance, they are not "
+          r"able to complete the task since initial iterations.",
+          (TRADE_OFF, lower("dqn", "dop", "success", "first"),
+           lower("td-search", "dop", "success", "first"))),
+    _learning("nav"),
+    Claim("fetch-outperform", "fetch", "Sec. 4.3", "DOP outperforms every other algorithm "
+          "from the first iterations",
+          r"This scenario is key to highlight that our contribution is more suitable and "
+          r"practical in robotic tasks with large state space. In fact, since first iterations "
+          r"and with a reduced set of training samples, \dop{} is able to outperform other "
+          r"algorithms that need a huge training set to learn competitive policies, e.g. DQN.",
+          (untestable("suitability", "DOP is more suitable and practical in robotic tasks "
+                      "with large state space", "no criterion: a judgement the next "
+                      "sentence argues for"),
+           higher("dop", EACH, when="first"),
+           fewer_states("dop", "dqn", core=False, col="samples", name="samples"))),
+    Claim("fetch-vanilla", "fetch", "Sec. 4.3", "vanilla-UCT: comparable reward, ~65% more "
+          "states than DOP",
+          r"Still, \textit{vanilla-UCT} shows comparable rewards, but the number of explored "
+          r"states for this algorithm is $\sim$65\% larger than \dop{}.",
+          (comparable("vanilla-uct", "dop"), more_states("vanilla-uct", "dop"),
+           about("vanilla-uct", "dop", 0.65, fewer=False))),
+    _learning("fetch"),
+    Claim("handover-vanilla", "handover", "Sec. 4.4", "DOP keeps its improvements over "
+          "vanilla-UCT; an effective policy from few examples",
+          r"As expected, \dop{} preserves the same improvements over the \textit{vanilla-UCT} "
+          r"and, also in this case, our algorithm generates an effective policy with a "
+          r"remarkably reduced number of training examples.",
+          (comparable("dop", "vanilla-uct"), fewer_states("dop", "vanilla-uct"),
+           effective("dop"),
+           untestable("samples", "DOP's training examples are remarkably few", "no "
+                      "comparison: no algorithm of Fig. 5 trains on another number of "
+                      "examples (vanilla-UCT trains nothing, Q-CP DOP's own)"))),
+    Claim("handover-qcp", "handover", "Sec. 4.4", "DOP vs Q-CP: similar states, higher reward",
+          r"Differently, when comparing \dop{} against $Q$-CP we notice a similar number of "
+          r"explored states while \dop{} obtains higher cumulative rewards.",
+          (similar_states("dop", "qcp"), higher("dop", "qcp")),
+          note="Q-CP's table admits every action of an unseen state (as in nav-qcp): it "
+          "explores as vanilla-UCT does, not as DOP does"),
+    Claim("handover-generalization", "handover", "Sec. 4.4", "DOP's representation "
+          "generalizes better than Q-CP's",
+          r"This shows the improved generalization capabilities of our representation, that "
+          r"is able to significantly improve performance while preserving sample complexity "
+          r"of the original algorithm.", (),
+          "an interpretation of the sentence before: its measurable content is judged there"),
+    Claim("handover-real", "handover", "Sec. 4.4", "DOP-real: the policy on the real NAO",
+          r"Finally, \dop{}-real shows the rewards obtained by transferring and rolling out "
+          r"the policy in real settings. In this case, the reward values show that, even "
+          r"though the robot does not perform as well as in simulation, it is still able to "
+          r"complete the task being robust to the noise of the real-world deployment.", (),
+          "DOP-real needs the real NAO robot; refdop has simulators only"),
+    _learning("handover"),
 )
 
 
-@dataclass(frozen=True)
-class Verdict:
-    claim: Claim
-    level: int | None
-    ours: str
-    why: str
-
-    @property
-    def verdict(self) -> str:
-        return VERDICTS[self.level]
-
-
-def combine(levels: list[int]) -> int:
-    """All checks reproduced: 2; none even partly: 0; anything else: 1."""
-    if all(v == 2 for v in levels):
-        return 2
-    return 0 if all(v == 0 for v in levels) else 1
-
-
-def judge(claim: Claim, runs: dict[str, Series]) -> Verdict:
-    """Apply the claim's checks to the runs of its task ({algo: Series})."""
-    missing = [a for a in claim.needs if a not in runs]
-    if missing:
-        return Verdict(claim, None, "-", "not tested: " + ", ".join(_L(a) for a in missing)
-                       + " did not run")
-    checks = claim.checks(runs)
-    why = "; ".join(c.why for c in checks)
-    return Verdict(claim, combine([c.level for c in checks]), "; ".join(c.ours for c in checks),
-                   why[0].upper() + why[1:] + ".")
-
-
-def judge_all(runs_by_task: dict[str, dict[str, Series]]) -> list[Verdict]:
-    return [judge(c, runs_by_task[c.task]) for c in CLAIMS if c.task in runs_by_task]
+def parts_of(claim: Claim) -> list[Part]:
+    """The claim's parts with EACH expanded (one part per other paper algorithm of the
+    task) and ALL bound to the tuple of the other paper algorithms."""
+    out = []
+    for p in claim.parts:
+        others = tuple(x for x in algorithms.paper_algos(claim.task) if x != p.a)
+        if p.b == EACH:
+            out += [replace(p, b=o) for o in others]
+        elif p.b == ALL:
+            out.append(replace(p, b=others, says=p.says.replace("{b}", "every other "
+                               "algorithm ({b})")))
+        else:
+            out.append(p)
+    return out
 
 
 def detex(words: str) -> str:
     """The LaTeX of a claim as Markdown text: the same words, without the markup."""
-    text = re.sub(r"\\textit\{([^}]*)\}", r"*\1*", words)
+    text = re.sub(r"~\\cite\{[^}]*\}", "", words)
+    text = re.sub(r"\\textit\{([^}]*)\}", r"*\1*", text)
     text = re.sub(r"\\dop(\{\})?", "DOP", text)
-    return (text.replace(r"$\sim$", "~").replace(r"\%", "%").replace("$Q$", "Q")
+    text = (text.replace(r"$\sim$", "~").replace(r"\%", "%").replace(r"\pi", "π")
             .replace("--", "–"))
+    return text.replace("$", "")
+
+
+def judge_all(runs_by_task):
+    """Every claim of the tasks in `runs_by_task` ({task: {algo: Series}}), judged together
+    (refdop.reproduce.judge.judge_all)."""
+    from refdop.reproduce.judge import judge_all as judge
+
+    return judge(runs_by_task)

@@ -8,7 +8,14 @@ tables meaningful:
     policy reward    policy_reward, else reward when no planner evaluation ran
     success          planner_success, else success
     explored states  states_explored (cumulative over the run), states_new (iteration i's)
+    generated        states_generated (every state a search produced, roll-outs included)
     per decision     planner_states, planner_sim_calls (the planner's searches)
+    samples          dataset (the training set the learner holds, D^{0:i} for DOP)
+    floor            random_policy_reward (a uniform random policy on the same episodes)
+
+Two spreads, for two purposes. `Series.std` (tables, figures) is the population std
+(ddof = 0) of the runs, the spread refdop.run prints; the paired tests of the claims
+(refdop.reproduce.paired) use the sample std (ddof = 1) of the per-seed statistic.
 """
 
 from __future__ import annotations
@@ -17,6 +24,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from refdop import algorithms
 
 
 def _num(x) -> float:
@@ -40,15 +49,21 @@ def planner_success(m: dict) -> float:
     return v if math.isfinite(v) else _num(m.get("success"))
 
 
+def _key(name: str):
+    return lambda m: _num(m.get(name))
+
+
 COLUMNS = {
     "reward": planner_reward,
     "policy": policy_reward,
     "success": planner_success,
-    "states": lambda m: _num(m.get("states_explored")),
-    "new": lambda m: _num(m.get("states_new")),
-    "floor": lambda m: _num(m.get("random_policy_reward")),
-    "planner_states": lambda m: _num(m.get("planner_states")),
-    "planner_sim_calls": lambda m: _num(m.get("planner_sim_calls")),
+    "states": _key("states_explored"),
+    "new": _key("states_new"),
+    "generated": _key("states_generated"),
+    "floor": _key("random_policy_reward"),
+    "planner_states": _key("planner_states"),
+    "planner_sim_calls": _key("planner_sim_calls"),
+    "samples": _key("dataset"),
 }
 
 
@@ -83,6 +98,28 @@ class Series:
         """(mean, std) over seeds at the last iteration."""
         return float(self.mean(col)[-1]), float(self.std(col)[-1])
 
+    def at(self, col: str, when: str, first: int = 1) -> dict[int, float]:
+        """{seed: value} of `col`: 'last' the last iteration, 'initial' the first,
+        'first' the mean over iterations 1 .. min(first, I); NaN dropped."""
+        a = self.data[col]
+        if when == "last":
+            v = a[:, -1]
+        elif when == "initial":
+            v = a[:, 0]
+        elif when == "first":
+            k = max(1, min(first, a.shape[1]))
+            v = _rowmean(a[:, :k])
+        else:
+            raise ValueError(f"when must be 'last', 'initial' or 'first', got {when!r}")
+        return {s: float(x) for s, x in zip(self.seeds, v, strict=True) if math.isfinite(x)}
+
+
+def _rowmean(a: np.ndarray) -> np.ndarray:
+    out = np.full(a.shape[0], np.nan)
+    ok = np.isfinite(a).all(1)
+    out[ok] = a[ok].mean(1)
+    return out
+
 
 def _nanreduce(fn, a: np.ndarray) -> np.ndarray:
     out = np.full(a.shape[1], np.nan)
@@ -90,6 +127,12 @@ def _nanreduce(fn, a: np.ndarray) -> np.ndarray:
     if ok.any():
         out[ok] = fn(a[:, ok], axis=0)
     return out
+
+
+def pair(a: dict[int, float], b: dict[int, float]) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """The seeds both {seed: value} maps hold, and their values [n] in seed order."""
+    seeds = sorted(set(a) & set(b))
+    return seeds, np.array([a[s] for s in seeds]), np.array([b[s] for s in seeds])
 
 
 def series(stored: dict, task: str, algo: str, seeds, iterations: int) -> Series | None:
@@ -106,3 +149,33 @@ def series(stored: dict, task: str, algo: str, seeds, iterations: int) -> Series
     secs = np.array([sum(stored[(task, algo, s)][i].seconds for i in range(1, iterations + 1))
                      for s in done])
     return Series(task, algo, tuple(done), data, secs)
+
+
+def runs_from_stored(stored: dict) -> dict[str, dict[str, Series]]:
+    """{task: {algo: Series}} of everything in `stored`, tasks and algorithms in registry
+    order: a task's iterations are the most any of its runs stored, and only complete
+    runs count."""
+    tasks = {k[0] for k in stored}
+    out: dict[str, dict[str, Series]] = {}
+    for task in [t for t in algorithms.TASKS if t in tasks] + sorted(tasks - set(
+            algorithms.TASKS)):
+        keys = [k for k in stored if k[0] == task]
+        n_it = max(max(stored[k]) for k in keys)
+        seeds = sorted({k[2] for k in keys})
+        found = {k[1] for k in keys}
+        order = [a for a in algorithms.names() if a in found] + sorted(
+            found - set(algorithms.names()))
+        runs = {a: series(stored, task, a, seeds, n_it) for a in order}
+        out[task] = {a: s for a, s in runs.items() if s is not None}
+    return out
+
+
+def load_runs(path: str) -> dict[str, dict[str, Series]]:
+    """{task: {algo: Series}} of a results.jsonl file (refdop.storage.results)."""
+    from refdop.storage.results import ResultsFile
+
+    keep = {"planner_reward", "reward", "policy_reward", "planner_success", "success",
+            "states_explored", "states_new", "states_generated", "random_policy_reward",
+            "planner_states", "planner_sim_calls", "dataset"}
+    return runs_from_stored(ResultsFile(path).load(
+        keep=lambda m: {k: v for k, v in m.items() if k in keep}))
