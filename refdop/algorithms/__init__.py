@@ -203,7 +203,7 @@ register(AlgoSpec("random-uct", "random-UCT", "#2ca02c", rule="one-random",
                   learner="refdop.algorithms.uct:TreeLearner", tasks=("nav", "fetch")))
 register(AlgoSpec("qcp", "Q-CP", "#9467bd", rule="admissible",
                   learner="refdop.algorithms.qcp:QCPLearner",
-                  params="refdop.algorithms.qcp:QCPParams"))
+                  params="refdop.algorithms.qcp:QCPParams", tasks=("nav", "handover")))
 register(AlgoSpec("dqn", "DQN", "#ff7f0e", algorithm="refdop.algorithms.dqn:DQN",
                   params="refdop.algorithms.dqn:DQNParams", learns=True,
                   memory=("evaluation", "dataset", "network", "Q cache"), tasks=("nav", "fetch")))
