@@ -28,6 +28,11 @@ def test_two_commands_come_first():
 
 
 def test_ci_runs_the_readme_test_command_exactly():
+    """.ci/run ends with the README's test command, verbatim; before it, only the install
+    of the system's browser for the page test (never a browser downloaded at run time)."""
     _, blocks = _blocks()
-    assert _commands(os.path.join(ROOT, ".ci", "run")) == [blocks[1].strip()]
+    commands = _commands(os.path.join(ROOT, ".ci", "run"))
+    assert commands[-1] == blocks[1].strip()
+    before = " ".join(commands[:-1])
+    assert "pip" not in before and "pytest" not in before and "playwright install" not in before
     assert os.access(os.path.join(ROOT, ".ci", "run"), os.X_OK)
