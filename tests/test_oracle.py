@@ -12,9 +12,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import sims
 from refdop.nn import qnet
 from refdop.oracle import __main__ as cli
-from refdop.oracle import suite
+from refdop.oracle import cases_sim, files, suite
 from refdop.oracle.check import check, compare_field
 from refdop.oracle.export import build_cases, export, run
 
@@ -27,6 +28,10 @@ def _files(d: pathlib.Path) -> dict[str, bytes]:
     """Every file of a suite but provenance.json, which records where it came from."""
     return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*"))
             if p.is_file() and p.name != suite.PROVENANCE}
+
+
+def _manifest(d: pathlib.Path) -> dict:
+    return json.loads((d / suite.MANIFEST).read_text())
 
 
 @pytest.fixture(scope="module")
@@ -47,40 +52,94 @@ def test_export_twice_is_byte_identical(fresh, tmp_path):
     export(tmp_path)
     assert _files(tmp_path) == _files(fresh)
     prov = json.loads((tmp_path / suite.PROVENANCE).read_text())
-    assert set(prov) == {"git_commit", "git_dirty", "python", "versions"}
+    assert set(prov) == {"git_commit", "git_dirty", "dirty_paths", "python", "versions", "suite"}
+
+
+def _masked(m: dict) -> dict:
+    """A manifest without what may differ between machines: the digest, and the hashes of
+    outputs that pass through BLAS or libm (`bitwise: false`)."""
+    m = json.loads(json.dumps(m))
+    m.pop("digest")
+    for c in m["cases"]:
+        for ref in c["outputs"].values():
+            if not ref["bitwise"]:
+                ref.pop("sha256")
+    return m
 
 
 def test_committed_vectors_match_a_fresh_export(fresh):
-    want, got = _files(fresh), _files(COMMITTED)
-    changed = sorted(set(want) ^ set(got) | {f for f in set(want) & set(got)
-                                             if want[f] != got[f]})
-    assert not changed, (f"tests/oracle differs from a fresh export in {len(changed)} files "
-                         f"(first: {changed[:3]}); if the change is intended, run {REGENERATE}")
-    size = sum(len(b) for b in got.values())
-    assert size < 5_000_000
+    """Inputs and bitwise outputs byte for byte; outputs that pass through BLAS or libm
+    within their own tolerance (another CPU may round them differently)."""
+    want, got = _masked(_manifest(COMMITTED)), _masked(_manifest(fresh))
+    w_cases, g_cases = {c["name"]: c for c in want["cases"]}, {c["name"]: c for c in got["cases"]}
+    changed = sorted(n for n in w_cases.keys() | g_cases.keys()
+                     if w_cases.get(n) != g_cases.get(n))
+    assert not changed and want == got, (f"tests/oracle's manifest differs from a fresh export "
+                                         f"in {changed[:3]}; if intended, run {REGENERATE}")
+    committed_files = set(_files(COMMITTED))
+    listed = {suite.MANIFEST}
+    for c in _manifest(fresh)["cases"]:
+        case = suite.load_case(COMMITTED, next(e for e in _manifest(COMMITTED)["cases"]
+                                              if e["name"] == c["name"]))
+        for part in ("inputs", "outputs"):
+            for f, ref in c[part].items():
+                listed.add(ref["file"])
+                a, b = (d / ref["file"] for d in (fresh, COMMITTED))
+                if part == "inputs" or ref["bitwise"]:
+                    assert a.read_bytes() == b.read_bytes(), (c["name"], f, REGENERATE)
+                else:
+                    r = compare_field(f, np.load(a), case.outputs[f], ref["tolerance"])
+                    assert r.ok, (c["name"], f, r.note, REGENERATE)
+    assert committed_files == listed, sorted(committed_files ^ listed)[:3]
+
+
+def test_the_provenance_of_the_committed_vectors_is_right():
+    prov = json.loads((COMMITTED / suite.PROVENANCE).read_text())
+    got = _files(COMMITTED)
+    assert prov["suite"] == {"files": len(got), "bytes": sum(len(b) for b in got.values())}
+    assert prov["suite"]["bytes"] < 5_000_000
+    assert isinstance(prov["git_dirty"], bool) and len(prov["git_commit"]) == 40
 
 
 def test_manifest_records_how_it_was_made(fresh):
-    m = json.loads((fresh / suite.MANIFEST).read_text())
-    assert m["schema"] == suite.SCHEMA and m["schema_version"] == suite.SCHEMA_VERSION
+    m = _manifest(fresh)
+    assert m["schema"] == suite.SCHEMA and m["schema_version"] == suite.SCHEMA_VERSION == 2
     assert m["command"] == "python -m refdop.oracle export DIR" and m["config"]["seed"] == 0
+    assert m["digest"] == suite.digest(m)
     for c in m["cases"]:
         assert c["name"].startswith(c["stage"] + ".") and c["doc"]
+        assert c["precision"] == ("float32" if c["name"].endswith("nav32") else "float64")
         for ref in c["outputs"].values():
             assert ref["tolerance"]["kind"] in ("exact", "close")
+            assert ref["bitwise"] or ref["tolerance"]["kind"] == "close"
 
 
 def test_refdop_passes_its_own_check(fresh, own_results, capsys):
     assert cli.main(["check", str(fresh), "--results", str(own_results)]) == 0
     out = capsys.readouterr().out
-    n = len(json.loads((fresh / suite.MANIFEST).read_text())["cases"])
+    n = len(_manifest(fresh)["cases"])
     assert f"{n}/{n} cases pass" in out and "FAIL" not in out
+
+
+def test_run_reproduces_every_output_from_the_stored_inputs(fresh, own_results):
+    """`run` on the stored files gives export's outputs bit for bit: nothing is hidden."""
+    for c in _manifest(fresh)["cases"]:
+        for f, ref in c["outputs"].items():
+            assert (own_results / ref["file"]).read_bytes() == (fresh / ref["file"]).read_bytes(), \
+                (c["name"], f)
+    names = [c.name for c in build_cases(0)]
+    assert [c["name"] for c in _manifest(own_results)["cases"]] == names
 
 
 def _perturbed(src: pathlib.Path, dst: pathlib.Path, case: str, field: str, fn) -> None:
     shutil.copytree(src, dst)
     path = dst / case / "outputs" / f"{field}.npy"
     np.save(path, fn(np.load(path)))
+    m = _manifest(dst)  # refdop's own results record hashes: drop them for an edited file
+    for c in m["cases"]:
+        for ref in c["outputs"].values():
+            ref.pop("sha256", None)
+    (dst / suite.MANIFEST).write_text(json.dumps(m))
 
 
 @pytest.mark.parametrize("case, field, fn", [
@@ -106,7 +165,7 @@ def test_a_value_within_its_tolerance_passes(fresh, own_results, tmp_path):
 
 def test_missing_case_and_select(fresh, own_results, tmp_path, capsys):
     shutil.copytree(own_results, tmp_path / "r")
-    m = json.loads((tmp_path / "r" / suite.MANIFEST).read_text())
+    m = _manifest(tmp_path / "r")
     m["cases"] = [c for c in m["cases"] if c["name"] != "td.mask"]
     (tmp_path / "r" / suite.MANIFEST).write_text(json.dumps(m))
     assert cli.main(["check", str(fresh), "--results", str(tmp_path / "r")]) == 1
@@ -133,9 +192,9 @@ def test_bad_files_exit_2_with_one_line(fresh, own_results, tmp_path, capsys):
     assert cli.main(args) == 2
     assert "not valid JSON" in _one_error_line(capsys)
 
-    (r / suite.MANIFEST).write_text(manifest.replace('"schema_version": 1', '"schema_version": 9'))
+    (r / suite.MANIFEST).write_text(manifest.replace('"schema_version": 2', '"schema_version": 9'))
     assert cli.main(args) == 2
-    assert "schema_version must be 1, got 9" in _one_error_line(capsys)
+    assert "schema_version must be 2, got 9" in _one_error_line(capsys)
 
     (r / suite.MANIFEST).write_text(manifest)
     (r / "adam.clip" / "outputs" / "m.w.npy").unlink()  # a missing file
@@ -159,19 +218,69 @@ def test_a_corrupted_vector_is_refused(fresh, own_results, tmp_path, capsys):
     assert "sha256 differs" in _one_error_line(capsys)
 
 
-def test_every_case_is_a_function_of_its_stored_inputs(fresh):
-    """`run` on the stored files reproduces `export`'s outputs: nothing is hidden."""
-    results = check(fresh, fresh)  # a vectors directory is valid results too
-    assert all(r.status == "PASS" for r in results)
-    names = [c.name for c in build_cases(0)]
-    assert [r.name for r in results] == names and len(set(names)) == len(names)
+def test_fetch_steps_start_from_valid_poses_and_read_the_given_table():
+    cases = [c for c in cases_sim.fetch_cases(np.random.default_rng(0))
+             if c.kind == "sim_step"]
+    sim = sims.make("fetch")
+    for c in cases:
+        assert all(sim.valid[tuple(s[:4])] for s in c.inputs["states"]), c.name
+    noise = next(c for c in cases if c.name == "sim.fetch.noise")
+    base = cases_sim.compute_step(noise.inputs, noise.params)["next_states"]
+    assert len({tuple(s) for s in base}) == 2  # the intended move and the replacement differ
+    blocked = dict(noise.inputs, valid=np.zeros_like(noise.inputs["valid"]))
+    stay = cases_sim.compute_step(blocked, noise.params)["next_states"]
+    assert np.array_equal(stay, noise.inputs["states"])  # every move refused by the input
+
+
+def test_handover_contacts_off_heading_0_are_far_from_the_bound():
+    """docs/spec/handover.md: away from heading 0 the contact test reads libm's cos and sin;
+    no case's decision there lies within 1e-9 of dx^2 + dy^2 = m^2, so another libm makes
+    the same ones (heading 0 is + - * of exact constants: `sim.handover.touch`)."""
+    from sims import handover as H
+    from sims import handover_model as model
+    sim = sims.make("handover")
+    c = sim.jit_kernels()
+    m2 = (c.ball_radius + c.hand_radius) ** 2
+    near = seen = 0
+    for entry in _manifest(COMMITTED)["cases"]:
+        if not entry["name"].startswith("sim.handover."):
+            continue
+        case = suite.load_case(COMMITTED, entry)
+        for s, nxt in zip(case.inputs["states"], case.outputs["next_states"], strict=True):
+            if s[H.HOLDER]:
+                continue
+            post = nxt.copy()
+            post[H.HOLDER] = 0  # the state the contact test saw
+            b = model.ball(c, post)
+            for side, (lay, opened) in enumerate(((H.RH, H.R_OPEN), (H.LH, H.L_OPEN))):
+                if post[opened] == 0 and post[lay] == post[H.BALL_LEVEL]:
+                    p = model.hand(c, post, side)
+                    d = (p[0] - b[0]) ** 2 + (p[1] - b[1]) ** 2 - m2
+                    seen += 1
+                    near += abs(d) < 1e-9
+                    assert post[H.HEADING] == 0 or abs(d) > 1e-9, (entry["name"], s)
+    assert seen >= 12 and near >= 9  # the touch case's exact touches are at heading 0
+    touch = suite.load_case(COMMITTED, next(e for e in _manifest(COMMITTED)["cases"]
+                                            if e["name"] == "sim.handover.touch"))
+    holder = touch.outputs["next_states"][:, H.HOLDER]
+    assert holder[:3].tolist() == [0, 0, 0] and holder[3:6].all()  # equal kept, below taken
+    assert holder[6:9].tolist() == [0, 0, 0] and holder[9:].tolist() == [1, 1, 1]
+    assert (touch.inputs["states"][9:, [H.R_OPEN, H.L_OPEN]] == 0).all()  # both closed
+
+
+def test_the_fetch_pose_table_is_far_from_its_thresholds():
+    """`valid`, a fetch input, comes from trigonometry and LAPACK: its IK errors stay far
+    from IK_TOL, so another machine's rounding cannot flip a pose."""
+    from sims import fetch_ik
+    sim = sims.make("fetch")
+    margin = np.abs(sim.ik_err - fetch_ik.IK_TOL) / fetch_ik.IK_TOL
+    assert margin.min() > 0.1
 
 
 def test_float32_network_tolerances_admit_a_float64_implementation():
     """The float32 nets' tolerances hold for the float64 reference layers (layers.py) fed
     the same float32 weights: another summation order and precision still pass."""
-    entry = next(c for c in json.loads((COMMITTED / suite.MANIFEST).read_text())["cases"]
-                 if c["name"] == "nn.grads.nav32")
+    entry = next(c for c in _manifest(COMMITTED)["cases"] if c["name"] == "nn.grads.nav32")
     case = suite.load_case(COMMITTED, entry)
     x = {k: v.astype(np.float64) if v.dtype.kind == "f" else v for k, v in case.inputs.items()}
     q, cache = qnet.reference_forward({k: x[k] for k in qnet.PARAM_NAMES}, x["obs"],
@@ -209,3 +318,13 @@ def test_exact_and_special_values():
     for bad in ([np.inf, np.inf, np.nan, 1.0], [1e300, -np.inf, np.nan, 1.0],
                 [np.inf, -np.inf, 0.0, 1.0], [np.inf, -np.inf, np.nan, np.nan]):
         assert not compare_field("s", np.array(bad), w, tol).ok
+
+
+def test_relative_error_only_where_the_expected_value_is_not_zero():
+    tol = suite.close(1e-9, 1e-9)
+    r = compare_field("x", np.array([np.inf, 1e300, 2.0]), np.array([0.0, 0.0, 2.0]), tol)
+    assert not r.ok and r.max_rel is None  # only the zeros differ: no relative error
+    r = compare_field("x", np.array([1.0, 3.0]), np.array([0.0, 2.0]), tol)
+    assert r.max_rel == 0.5
+    assert compare_field("m", np.array([True]), np.array([False]), suite.exact()).max_rel is None
+    assert files.ALLOWED_DTYPES[-1] == "float64"

@@ -1,97 +1,253 @@
-"""Tapes (random draws as data) and the whole-search cases of the oracle."""
+"""The oracle's search cases (docs/spec/search.md): each exercises what it names, refdop
+solves them from their inputs alone, and neither the missing-row protocols, nor the
+tree's capacity, nor libm's last bit can change what they record."""
 
 from __future__ import annotations
+
+import json
+import pathlib
 
 import numpy as np
 import pytest
 
+import sims
 from refdop.oracle import cases_search as S
+from refdop.oracle import cases_search_build as B
+from refdop.oracle import suite
 from refdop.oracle.suite import OracleError
-from refdop.oracle.tape import Player, Recorder
+from refdop.search import admissible_mask
+from refdop.search import kernel as K
 
-
-def _draw(rng):
-    return [rng.random(), rng.random(3), rng.random((2, 2)), rng.integers(5),
-            rng.integers(2, 9, 4), rng.integers(0, 3, (2, 3))]
-
-
-def test_a_tape_replays_every_draw_with_its_type_and_shape():
-    rec = Recorder(np.random.default_rng(1))
-    want = _draw(rec)
-    tape = rec.arrays()
-    assert tape["op"].tolist() == [0, 0, 0, 1, 1, 1]
-    assert tape["dims"].tolist() == [[-1, -1], [3, -1], [2, 2], [-1, -1], [4, -1], [2, 3]]
-    assert len(tape["uniforms"]) == 8 and len(tape["integers"]) == 11
-    play = Player(tape)
-    got = _draw(play)
-    play.finish()
-    assert isinstance(got[0], float) and isinstance(got[3], np.integer)
-    for g, w in zip(got, want, strict=True):
-        assert np.array_equal(g, w) and np.shape(g) == np.shape(w)
-
-
-def test_a_tape_refuses_a_divergent_call_and_an_unfinished_replay():
-    rec = Recorder(np.random.default_rng(2))
-    rec.random((4, 2))
-    rec.integers(0, 125, 3)
-    for call, msg in ((lambda p: p.random((3, 2)), "draw 0: the tape has random(4, 2), the "
-                       "code asked for random(3, 2)"),
-                      (lambda p: p.integers(3), "draw 0: the tape has random(4, 2)")):
-        with pytest.raises(OracleError, match=msg.replace("(", r"\(").replace(")", r"\)")):
-            call(Player(rec.arrays()))
-    p = Player(rec.arrays())
-    p.random((4, 2))
-    with pytest.raises(OracleError, match=r"integers\(3,\) in \[0, 124\)"):
-        p.integers(0, 124, 3)
-    p = Player(rec.arrays())
-    p.random((4, 2))
-    with pytest.raises(OracleError, match="used 1 of the tape's 2 draws"):
-        p.finish()
-    with pytest.raises(AttributeError, match="choice"):
-        p.choice(3)
+VECTORS = pathlib.Path(__file__).resolve().parent / "oracle"
+A, OFF = 125, 5 + 2 * 125
+NAV = sims.make("nav")
 
 
 @pytest.fixture(scope="module")
-def cases():
-    return {c.name: c for c in S.build(np.random.default_rng(5))}
+def cases() -> dict:
+    m = json.loads((VECTORS / suite.MANIFEST).read_text())
+    return {e["name"][7:]: suite.load_case(VECTORS, e) for e in m["cases"]
+            if e["stage"] == "search"}
 
 
-def test_a_search_case_runs_only_on_its_own_tape(cases):
-    c = cases["search.dop.probability"]
-    assert set(S.compute_search(c.inputs, c.params)) == set(c.tolerances)
-    other = {k: v for k, v in c.inputs.items() if not k.startswith("tape.")}
-    other.update({f"tape.{k}": v for k, v in Recorder(np.random.default_rng(0)).arrays().items()})
-    with pytest.raises(OracleError, match="draw 0: the tape has only 0 draws"):
-        S.compute_search(other, c.params)
+@pytest.fixture(scope="module")
+def solved(cases) -> dict:
+    """name -> (outputs, the Search.run results with their full traces)."""
+    return {n: S.solve(c.inputs, c.params) for n, c in cases.items()}
 
 
-def test_search_cases_cover_the_statistics_and_the_edge_cases(cases):
+def _out(solved, name):
+    return solved[name][0]
+
+
+def _steps(solved, name):
+    """(k, d, h, trace row) of every committed step of a 'calls' case."""
+    for k, r in enumerate(solved[name][1]["results"]):
+        tr = r.trace
+        for d, h in zip(*np.nonzero(tr.node >= 0), strict=True):
+            yield k, d, h + 1, {f: getattr(tr, f)[d, h] for f in tr._fields}
+
+
+def _preloaded(c) -> dict:
+    return {**c.inputs, **{f"{t}.preloaded": np.ones_like(c.inputs[f"{t}.preloaded"])
+                           for t in ("q", "qr") if f"{t}.keys" in c.inputs}}
+
+
+def _same(a: dict, b: dict, skip=("fills.",)) -> None:
+    for f in a:
+        if not f.startswith(skip):
+            assert np.array_equal(a[f], b[f], equal_nan=a[f].dtype.kind == "f"), f
+
+
+def test_every_search_case_is_in_the_suite_and_the_spec(cases):
+    spec = (pathlib.Path(__file__).resolve().parents[1] / "docs/spec/search.md").read_text()
+    assert len(cases) >= 25
+    for name in cases:
+        assert f"`{name}`" in spec[spec.index("## Cases"):], name
+
+
+def test_missing_rows_change_no_result(cases, solved):
+    """Stop and resume (training) and speculation (planner) give the outputs of a table
+    that holds every row from the start: the kernel never commits a made-up row."""
+    for name in ("fill_rows", "planner.dop"):
+        c = cases[name]
+        assert not c.inputs["q.preloaded"].any()
+        _same(_out(solved, name), S.solve(_preloaded(c), c.params)[0])
+    fills = _out(solved, "fill_rows")
+    assert set(fills["fills.table"].tolist()) == {0, 1} and fills["fills.batch"].max() >= 3
+
+
+def test_capacity_changes_no_result(cases, solved):
+    for name in ("persistent", "vanilla_uct", "planner.dop"):
+        _same(_out(solved, name), S.solve(cases[name].inputs, cases[name].params, 4096)[0])
+
+
+def test_a_planner_decision_is_a_training_call_on_a_fresh_tree(cases, solved):
+    """(So the margins below cover the planner cases too.) planner.uct's roll-outs read a
+    given tree, which training calls cannot: its one candidate per visit needs no margin."""
+    c, want = cases["planner.dop"], _out(solved, "planner.dop")
+    for k, one in enumerate(B._calls_of(c)):
+        got = S.solve(one.inputs, one.params)[0]
+        assert [got[f][0] for f in ("action", "explored", "calls")] == [
+            want[f][k] for f in ("action", "explored", "calls")]
+
+
+def test_every_eq3_choice_survives_a_last_bit_of_libm(cases):
+    """A finite best score beats every other by more than 1e-9 relative, or ties it
+    exactly with equal counts (the same bits whatever ln returns): B.robust, which the
+    builder asks of every case; here on the committed ones, and it can say no."""
+    assert all(B.robust(c) for c in cases.values())
+    finite = [t for c in cases.values() for one in B._calls_of(c) if "policy.keys" not in
+              one.inputs for *_, t in B._steps(one) if np.isfinite(t["scores"].max())]
+    assert len(finite) > 10  # choices between visited candidates, where ln matters
+    inf = -np.inf
+    assert B.robust_choice(np.array([np.inf, 1.0, inf]), np.array([0, 3, 0]))
+    assert B.robust_choice(np.array([2.0, 2.0, 1.0]), np.array([3, 3, 1]))  # equal counts
+    assert not B.robust_choice(np.array([2.0, 2.0, 1.0]), np.array([3, 2, 1]))
+    assert not B.robust_choice(np.array([2.0, 2.0 + 1e-12, inf]), np.array([3, 2, 0]))
+    assert B.robust_choice(np.array([2.0, 2.0 + 1e-6, inf]), np.array([3, 2, 0]))
+
+
+def test_the_tree_invariant_and_the_stored_rows(cases, solved):
     for name, c in cases.items():
-        out = S.compute_search(c.inputs, c.params)
-        visits, eta = out["node.visits"], out["edge.eta"]
-        key = out["node.key"]
-        assert np.all(np.diff(key) > 0)  # keyed by state, sorted: node numbering is free
-        rows = np.searchsorted(key, out["edge.key"])
-        # visits = sum of eta + roll-out starts (the tree's invariant, seen from outside)
-        assert np.array_equal(visits[rows], eta.sum(1) + out["node.terminations"][rows]), name
-        assert np.all(out["edge.candidate"].any(1))
-        assert np.all((eta > 0) <= (out["edge.child_key"] >= 0))
-    term = cases["search.dop.terminal_absorbing"]
-    out = S.compute_search(term.inputs, term.params)
-    assert out["executed.terminals"].any()
-    goal_call = 1  # the second root is the goal itself: no descent from it
-    assert goal_call not in out["executed.call"].tolist()
-    v = cases["search.vanilla_uct"]
-    vanilla = S.compute_search(v.inputs, v.params)
-    assert np.all(vanilla["edge.candidate"]) and np.all(np.isnan(vanilla["edge.q"]))
-    kept = S.compute_search(cases["search.dop.offset"].inputs, cases["search.dop.offset"].params)
-    assert len(kept["rollouts.actions"]) > 0
+        out = _out(solved, name)
+        assert np.array_equal(out["tree.node_visits"], out["tree.eta"].sum(1)
+                              + out["tree.node_terminations"]), name
+        if c.params["mode"] == "calls":  # a tree never cleared holds only meaningful rows
+            raw = solved[name][1]["tree"].arrays()
+            _same({f"tree.{k}": v for k, v in raw.items()}, out)
+        if c.params["mode"] == "calls" and "q.keys" in c.inputs and c.inputs["q.preloaded"].all():
+            q_rows, qr_rows = B.rows_read(out, c.inputs, c.params, A)
+            want = q_rows | (qr_rows if "qr.keys" not in c.inputs else set())
+            assert set(c.inputs["q.keys"].tolist()) == want, name  # only the rows read
 
 
-def test_recording_and_replaying_agree_exactly(cases):
-    c = cases["search.random_uct"]
-    seed = 12345
-    inputs, recorded = S.record(c.params, c.inputs["roots"], c.inputs["lam"], seed)
-    replayed = S.compute_search(inputs, c.params)
-    for f, v in recorded.items():
-        assert np.array_equal(v, replayed[f], equal_nan=v.dtype.kind == "f"), f
+def test_the_cases_exercise_what_they_name(cases, solved):
+    o = {n: _out(solved, n) for n in cases}
+    p = {n: c.params for n, c in cases.items()}
+    U = {n: c.inputs["U"] for n, c in cases.items()}
+    # Eq. 2: extras drawn and not drawn; the offset matters
+    steps = list(_steps(solved, "dop.probability"))
+    extra = [t["mask"].sum() > admissible_mask(t["value"], p["dop.probability"]["lam"], 0.0,
+                                               "probability").sum() for *_, t in steps]
+    assert any(extra) and not all(extra)
+    off = [t for *_, t in _steps(solved, "dop.offset")]
+    assert any(not np.array_equal(t["mask"], admissible_mask(t["value"], 0.5, 0.0, "offset"))
+               for t in off)
+    # Eq. 3: unvisited ties by Q, then by u; +inf before a second visit; ln 1 = 0
+    tied = [t for *_, t in _steps(solved, "ties_value") if (t["scores"] == np.inf).sum() > 1]
+    assert any(len(set(t["value"][t["scores"] == np.inf].tolist())) > 1 for t in tied)
+    ties_u = [t for *_, t in _steps(solved, "ties_u")]
+    assert any((t["value"][t["scores"] == np.inf] == 1.0).sum() > 1 for t in ties_u)
+    unv = [t for *_, t in _steps(solved, "unvisited")]
+    assert all(t["eta"][t["action"]] == 0 for t in unv if (t["scores"] == np.inf).any())
+    assert any(np.isfinite(t["scores"]).any() and (t["scores"] == np.inf).any() for t in unv)
+    assert any(t["eta"].sum() == 1 and np.isfinite(t["scores"]).any()
+               for *_, t in _steps(solved, "log_one"))
+    assert any((t["eta"] * ~t["mask"]).sum() > 0 for *_, t in _steps(solved, "log_sum"))
+    # the backup: M = 3 returns per step; a node twice on one path
+    assert p["backup"]["M"] == 3 and o["backup"]["tree.eta"].max() >= 6
+    rev = o["revisit"]["executed.states"] == o["revisit"]["executed.next_states"]
+    assert rev.all(1)[0] and o["revisit"]["executed.actions"][0] == 0
+    # terminals
+    tr = o["terminal_root"]
+    assert tr["action"][0] == -1 and tr["explored"][0] == 1 and tr["calls"][0] == 0
+    assert 0 not in tr["executed.call"].tolist()
+    td = o["terminal_descent"]
+    assert td["executed.terminals"].any()
+    for name in ("terminal_mask", "rollout_absorbing"):
+        assert o[name]["rollouts.terminals"].any(), name
+    # roll-outs: u == eps is greedy; qr's own argmax, which is not q's
+    first = U["rollout_eps"][0, 0, 0, OFF::5][:p["rollout_eps"]["M"] * p["rollout_eps"][
+        "rollout_cap"]]
+    assert np.all(first == p["rollout_eps"]["rollout_eps"])
+    qt = o["qr_table"]
+    rows = cases["qr_table"].inputs
+    greedy = dict(zip(rows["qr.keys"].tolist(), rows["qr.values"].argmax(1).tolist(),
+                      strict=True))
+    by_q = B.nav_q("sparse")(qt["rollouts.states"]).argmax(1)
+    keys = NAV.keys(qt["rollouts.states"])
+    took = [a == greedy.get(k) for a, k in zip(qt["rollouts.actions"].tolist(), keys.tolist(),
+                                               strict=True)]
+    assert sum(took) > 3 and any(t and a != b for t, a, b in zip(
+        took, qt["rollouts.actions"].tolist(), by_q.tolist(), strict=True))
+    # child: the latest sample (every executed step is noisy, unlike its expansion)
+    cl = o["child_latest"]
+    assert np.all(U["child_latest"][..., 3] == 0.0)
+    differ = 0
+    for (k, d, h, t), s, s2 in zip(_steps(solved, "child_latest"), cl["executed.states"],
+                                   cl["executed.next_states"], strict=True):
+        a, u = t["action"], U["child_latest"][k, d, h - 1]
+        if t["expanded"][a]:
+            exp, _, _ = NAV.step_batch_uniforms(s[None], [a], [[u[5 + 2 * a], u[6 + 2 * a]]])
+            differ += not np.array_equal(exp[0], s2)
+    assert differ >= 2
+    # expansions' own noise: noisy expansions whose outcome the noise changes
+    pe = cases["expansion_noise"].params
+    nav3, noisy = sims.make("nav", noise=pe["noise"]), 0
+    for (k, d, h, t), s in zip(_steps(solved, "expansion_noise"),
+                               o["expansion_noise"]["executed.states"], strict=True):
+        u = U["expansion_noise"][k, d, h - 1]
+        for b in np.flatnonzero(t["expanded"]).tolist():
+            if u[5 + 2 * b] < pe["noise"]:
+                nxt, _, _ = nav3.step_batch_uniforms(s[None], [b], [[1.0, 0.0]])
+                got, _, _ = nav3.step_batch_uniforms(s[None], [b], [[u[5 + 2 * b],
+                                                                      u[6 + 2 * b]]])
+                noisy += not np.array_equal(nxt[0], got[0])
+    assert noisy >= 2
+    # random-UCT: the root's candidate changes between visits
+    roots = [t["mask"].argmax() for _, _, h, t in _steps(solved, "random_uct") if h == 1]
+    assert len(set(roots)) > 1
+    assert o["vanilla_uct"]["counters"][0, 0] > 100
+    # persistent: the second root is a node of the first call
+    per = o["persistent"]
+    key = NAV.key(cases["persistent"].inputs["roots"][1])
+    assert key in per["tree.node_key"][:per["explored"][0]].tolist()
+    assert per["explored"][1] > per["explored"][0]
+    # planners: a terminal decision; the root by visits differs from the root by mean
+    assert o["planner.dop"]["action"][-1] == -1
+    assert cases["planner.uct"].params["root"] == "visits" and "policy.keys" in \
+        cases["planner.uct"].inputs
+
+
+def test_a_case_refuses_inputs_it_cannot_solve(cases):
+    c = cases["dop.probability"]
+    short = {**c.inputs, "q.keys": c.inputs["q.keys"][1:], "q.values": c.inputs["q.values"][1:],
+             "q.preloaded": c.inputs["q.preloaded"][1:]}
+    with pytest.raises(OracleError, match="needs the row of key"):
+        S.compute_search(short, c.params)
+    with pytest.raises(OracleError, match="U has shape"):
+        S.compute_search({**c.inputs, "U": c.inputs["U"][..., :-1]}, c.params)
+    with pytest.raises(OracleError, match="mode must be"):
+        S.compute_search(c.inputs, {**c.params, "mode": "both"})
+
+
+def test_the_row_width_is_the_specs():
+    assert K.row_width(A, 2, 4) == 5 + 2 * A + 5 * 2 * 4
+
+
+def _tape(K: int) -> dict:
+    """The tape of cases_select's policy case: K uniforms, then K integers in [0, 125)."""
+    return {"op": np.array([0, 1]), "ndim": np.array([1, 1]), "dims": np.array([[K, -1]] * 2),
+            "low": np.array([0, 0]), "high": np.array([0, 125]), "uniforms": np.arange(K) / K,
+            "integers": np.arange(K, dtype=np.int64)}
+
+
+def test_a_tape_serves_its_draws_in_order_and_refuses_others():
+    """refdop.oracle.tape.Player: what cases_select's roll-out policy case draws from."""
+    from refdop.oracle.tape import Player
+    p = Player(_tape(3))
+    assert np.array_equal(p.random(3), [0, 1 / 3, 2 / 3])
+    assert np.array_equal(p.integers(0, 125, 3), [0, 1, 2])
+    p.finish()
+    with pytest.raises(OracleError, match=r"draw 0: the tape has random\(3,\), the code asked "
+                                          r"for integers\(3,\) in \[0, 125\)"):
+        Player(_tape(3)).integers(0, 125, 3)
+    p = Player(_tape(3))
+    p.random(3)
+    with pytest.raises(OracleError, match="used 1 of the tape's 2 draws"):
+        p.finish()
+    with pytest.raises(OracleError, match="only 2 draws"):
+        p.integers(0, 125, 3), p.random()
+    with pytest.raises(AttributeError, match="choice"):
+        Player(_tape(1)).choice(3)

@@ -23,20 +23,20 @@ File formats: docs/oracle.md, "Bands".
 from __future__ import annotations
 
 import itertools
-import json
-import pathlib
 
 import numpy as np
 
 import refdop
 from refdop import config as cfg
 from refdop.experiment.harness import make_sim
-from refdop.oracle import stats
-from refdop.oracle.suite import SCHEMA, SCHEMA_VERSION, OracleError
+from refdop.oracle import files, stats
+from refdop.oracle.files import OracleError
+from refdop.oracle.schema import SCHEMA
 
 METRICS = ("reward", "states_explored")
 ALPHA = 0.001  # family-wise false-alarm rate of each of the three checks (metrics, reset, noise)
 BANDS = "bands.json"
+BANDS_VERSION = 1  # the bands' format (bands.json), versioned apart from the manifests
 NOISE_PAIR = {"nav": ([0, 5, 10, 15, 12, 3], 3 + 5 * 3 + 25 * 3),  # all robots right
               "fetch": ([8, 9, 5, 4, 4], 0),  # arm-up; every action moves elsewhere
               "handover": (None, 1)}  # body-forward from a fixed reset state
@@ -119,9 +119,11 @@ def _summary(x: np.ndarray) -> dict:
 
 def write_bands(out, task: str, algo: str, n_seeds: int, overrides: list[str],
                 samples: int, first_seed: int = 0) -> dict:
-    """Run the seeds, sample the simulator, write DIR/bands.json and its two .npy files."""
+    """Run the seeds, sample the simulator, write DIR/bands.json and its two .npy files
+    (whole or not at all; `out` is checked before anything runs)."""
     if n_seeds < 2 or samples < 1:
         raise OracleError(f"bands need --seeds >= 2 and --samples >= 1, got {n_seeds}, {samples}")
+    files.check_target(out, BANDS, "bands")
     config = cfg.with_overrides(cfg.preset(task), overrides)
     seeds = list(range(first_seed, first_seed + n_seeds))
     metrics = run_metrics(task, algo, seeds, config)
@@ -133,12 +135,8 @@ def write_bands(out, task: str, algo: str, n_seeds: int, overrides: list[str],
                                np.full(samples, action), rng)
     keys, marg = reset_support(sim)
     intended, outcome, probs = noise_outcomes(sim, state, action)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    np.save(out / "reset_states.npy", resets)
-    np.save(out / "noise_next_states.npy", nxt)
     doc = {
-        "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "kind": "bands",
+        "schema": SCHEMA, "schema_version": BANDS_VERSION, "kind": "bands",
         "refdop_version": refdop.__version__,
         "command": f"python -m refdop.oracle bands --task {task} --algo {algo} --seeds {n_seeds}"
                    + "".join(f" --set {o}" for o in overrides) + f" --samples {samples}"
@@ -157,23 +155,24 @@ def write_bands(out, task: str, algo: str, n_seeds: int, overrides: list[str],
                   "samples": "noise_next_states.npy", "intended_key": intended,
                   "keys": outcome.tolist(), "probs": probs.tolist()},
     }
-    (out / BANDS).write_text(json.dumps(doc, indent=1) + "\n")
+    with files.Staged(out, BANDS, "bands") as staged:
+        staged.save_npy("reset_states.npy", resets)
+        staged.save_npy("noise_next_states.npy", nxt)
+        staged.write_text(BANDS, files.dumps(doc))
+        staged.commit()
     return doc
 
 
 # --- checking -----------------------------------------------------------------------------------
 def _read(root, kinds: tuple[str, ...]) -> dict:
-    path = pathlib.Path(root) / BANDS
-    if not path.is_file():
+    path = files.inside(root, BANDS, "bands file")
+    if not path.exists():
         raise OracleError(f"{path}: no such file (expected a bands directory)")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise OracleError(f"{path}: not valid JSON ({e.msg} at position {e.pos})") from None
+    doc = files.read_json(path, "bands file")
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise OracleError(f"{path}: schema must be {SCHEMA!r}")
-    if doc.get("schema_version") != SCHEMA_VERSION:
-        raise OracleError(f"{path}: schema_version must be {SCHEMA_VERSION}, got "
+    if doc.get("schema_version") != BANDS_VERSION:
+        raise OracleError(f"{path}: schema_version must be {BANDS_VERSION}, got "
                           f"{doc.get('schema_version')!r}")
     if doc.get("kind") not in kinds:
         raise OracleError(f"{path}: kind must be {' or '.join(kinds)}, got {doc.get('kind')!r}")
@@ -196,13 +195,12 @@ def _samples(root, doc: dict, part: str, d: int) -> np.ndarray | None:
     name = doc[part].get("samples") if isinstance(doc.get(part), dict) else None
     if name is None:
         return None
-    path = pathlib.Path(root) / name
-    if not path.is_file():
-        raise OracleError(f"{path}: no such file ({part} samples)")
-    a = np.load(path, allow_pickle=False)
-    if a.ndim != 2 or a.shape[1] != d:
-        raise OracleError(f"{path}: {part} samples must be int [N, {d}], got {list(a.shape)}")
-    return a.astype(np.int64)
+    path = files.inside(root, name, f"{part} samples")
+    h = files.npy_header(path, f"{part} samples")
+    if len(h.shape) != 2 or h.shape[1] != d or h.dtype.kind not in "iu":
+        raise OracleError(f"{path}: {part} samples must be int [N, {d}], got {h.dtype} "
+                          f"{list(h.shape)}")
+    return files.npy_data(h).astype(np.int64)
 
 
 def check_bands(bands_dir, results_dir) -> tuple[bool, str]:

@@ -1,19 +1,21 @@
-"""Oracle cases, stage `search`: whole search calls UCT_DOP(s_t, lambda, eps_A) (Sec. 3.2).
+"""Oracle cases, stage `search`: the one search kernel (refdop.search.kernel), whole calls.
 
-A case is a fresh search (refdop.search.Search on nav) called once per root, with
+A case (kind `search`, docs/spec/search.md) is either
 
-    roots [calls, 6], lam [calls]              the search roots s_t and lambda_i
-    q_table.keys [K], q_table.values [K, A]    the stub Q: a table over state keys
-    rollout.keys [R], rollout.actions [R]      the roll-out policy's greedy action per key
-                                               (epsilon-greedy, params.rollout; or none:
-                                               uniform roll-outs)
-    tape.*                                     every random draw, in order (tape.py)
+    mode 'calls'    K training calls UCT_DOP(roots[k]) in order on ONE tree that persists
+                    (refdop.search.Search.run, stop-and-resume on missing Q rows), or
+    mode 'planner'  K planner decisions, each on a fresh tree (refdop.search.plan,
+                    speculating on missing Q rows),
 
-and its outputs are the statistics the search leaves, keyed by state so that node
-numbering is free: every node's key, visits, value sum, roll-out starts and terminal
-flag; for each searched node (one whose candidate set was computed) its edges'
-child keys, counts eta, value sums, rewards, Q and candidate set; the executed (and
-kept roll-out) transitions; the explored/generated/expansion/simulator counters.
+with every random choice an input: U [K, D, H, row_width], the uniforms of each (call,
+descent, depth), laid out by role. Q comes from tables keyed by state key: q.* for
+Eq. 2 and 3, optionally qr.* for the roll-outs' greedy action (else q's), each with the
+rows `preloaded` before the first call (the others are missing: the kernel reports them
+and the caller fills them from the table); policy.* is a tree whose greedy action the
+planner's 'tree' roll-out reads. Outputs: every tree array (Tree.arrays(), node i the
+i-th distinct state met), the root action, explored nodes and simulator calls per call,
+and for 'calls' the counters, the executed and roll-out transitions, the per-step trace
+(Eq. 3's scores, the returns) and the batches of filled rows.
 """
 
 from __future__ import annotations
@@ -21,184 +23,231 @@ from __future__ import annotations
 import numpy as np
 
 import sims
-from refdop.agent.policy import EpsilonGreedy
-from refdop.oracle.suite import Case, close, exact
-from refdop.oracle.tape import Player, Recorder
-from refdop.search import Search, SearchParams
-from refdop.search import tree as T
+from refdop.oracle.suite import OracleError, close, exact
+from refdop.search import QRows, Search, SearchParams, Tree, plan
+from refdop.search import kernel as K
+from refdop.search.tree import node_of
 
-TRANSITION_FIELDS = ("states", "actions", "rewards", "next_states", "terminals")
-SUM_TOL = close(1e-9, 1e-9)  # sums of discounted returns: the backup order may differ
+SEARCH_PARAMS = ("H", "M", "C", "gamma", "eps_A", "eps_mode", "rollout_cap", "rollout_eps",
+                 "descents", "terminal")
+TRANSITIONS = ("states", "actions", "rewards", "next_states", "terminals")
+TREE = ("node_key", "node_visits", "node_value_sum", "node_terminations", "node_depth",
+        "node_terminal", "node_state", "child", "eta", "edge_value_sum", "edge_reward", "q",
+        "candidate")
+#: sums of discounted returns (the backup adds them one by one; another order changes the
+#: last bits), rewards (nav: one division), Eq. 3's scores (one libm log each)
+SUM_TOL = close(1e-10, 1e-10)
 REWARD_TOL = close(1e-12, 1e-12)
-PARAM_KEYS = ("H", "M", "C", "gamma", "eps_A", "eps_mode", "rollout_cap", "descents",
-              "terminal", "keep_rollouts")
+SCORE_TOL = close(1e-12, 1e-12)
+CAPACITY = 16  # the first tree's nodes: small, so that the cases grow it (no effect on results)
 
 
-def stub_q(keys: np.ndarray, n_actions: int, boost: dict[int, int]) -> np.ndarray:
-    """The stub's Q(s, a), a fixed function of the key (ties occur: 97 levels, 125
-    actions), with Q(s, boost[key]) raised to 4 for the keys in `boost`."""
-    a = np.arange(n_actions)
-    q = ((keys[:, None] * 31 + a[None, :] * 17) % 97) / 97.0 * 3.0
-    for k, row in enumerate(keys.tolist()):
-        if row in boost:
-            q[k, boost[row]] = 4.0
-    return q
+class Uniforms:
+    """The `rng` of one Search.run call: serves that call's block U [D, H, W] once."""
+
+    def __init__(self, block: np.ndarray):
+        self.block = block
+
+    def random(self, shape):
+        if self.block is None or tuple(shape) != (1, *self.block.shape):
+            raise OracleError(f"the search asked for uniforms of shape {tuple(shape)}, the case "
+                              f"has {None if self.block is None else self.block.shape}")
+        out, self.block = self.block[None].copy(), None
+        return out
 
 
-class _Table:
-    """Rows looked up by exact state key (values [K, ...] over sorted keys [K])."""
+class _Source:
+    """A case's Q table (keys [R], values [R, A]) as the q_fn of refdop.search.QRows; it
+    logs every batch it is asked for (the fill order). With `fn` (building a case) a key
+    the table lacks gets fn's row, and the table grows."""
 
-    def __init__(self, sim, keys, values, what: str):
-        self.sim, self.keys, self.values, self.what = sim, keys, values, what
+    def __init__(self, sim, keys, values, what: str, log: list, table: int, fn=None,
+                 speculative: bool = False):
+        self.sim, self.what, self.log, self.table, self.fn = sim, what, log, table, fn
+        self.speculative = speculative
+        self.index = {int(k): i for i, k in enumerate(np.asarray(keys).tolist())}
+        self.values = np.asarray(values, np.float64).reshape(len(self.index), sim.n_actions)
 
-    def __call__(self, states):
-        k = self.sim.keys(states)
-        at = np.minimum(np.searchsorted(self.keys, k), max(len(self.keys) - 1, 0))
-        if len(self.keys) == 0 or np.any(self.keys[at] != k):
-            raise AssertionError(f"{self.what}: key {k[self.keys[at] != k][0]} not in the table")
-        return self.values[at]
-
-
-class _Logged:
-    """A function of the key that remembers which keys it was asked for."""
-
-    def __init__(self, sim, fn):
-        self.sim, self.fn, self.seen = sim, fn, set()
+    def rows(self, keys, states=None) -> np.ndarray:
+        missing = [i for i, k in enumerate(keys.tolist()) if k not in self.index]
+        if missing and self.fn is not None:
+            for i, k in zip(missing, self.fn(states[missing]), strict=True):
+                self.index[int(keys[i])] = len(self.values)
+                self.values = np.concatenate([self.values, k[None]])
+        elif missing and self.speculative:  # a planner's pass through zero rows (module doc)
+            return np.stack([self.values[self.index[k]] if k in self.index else
+                             np.zeros(self.sim.n_actions) for k in keys.tolist()])
+        elif missing:
+            raise OracleError(f"{self.what}: the search needs the row of key "
+                              f"{keys[missing[0]]}, which the table does not have")
+        return self.values[[self.index[k] for k in keys.tolist()]]
 
     def __call__(self, states):
         keys = self.sim.keys(states)
-        self.seen.update(keys.tolist())
-        return self.fn(keys)
-
-    def table(self) -> tuple[np.ndarray, np.ndarray]:
-        keys = np.array(sorted(self.seen), np.int64)
-        return keys, self.fn(keys)
+        self.log.append((self.table, keys))
+        return self.rows(keys, states)
 
 
-class _Greedy:
-    def __init__(self, fn):
-        self.fn = fn
+def _tables(sim, inputs: dict, log: list, fns=None, speculative=False
+            ) -> tuple[QRows, QRows, dict]:
+    """QRows q and qr (qr is q when the case has no qr.* table), holding their preloaded
+    rows, and their sources; roll-out misses of a shared table are logged as table 1 all
+    the same. `fns` {name: q_fn} back tables that are being built."""
+    out, sources = [], {}
+    for name in ("q", "qr"):
+        fn = (fns or {}).get(name)
+        if f"{name}.keys" not in inputs and fn is None:
+            out.append(out[0] if out else None)  # no q: the rule reads none; no qr: q's
+            continue
+        keys = inputs.get(f"{name}.keys", np.empty(0, np.int64))
+        src = _Source(sim, keys, inputs.get(f"{name}.values", np.empty((0, sim.n_actions))),
+                      f"{name} table", log, len(out), fn, speculative)
+        rows = QRows(src, sim.n_actions, sim)
+        pre = keys[np.asarray(inputs.get(f"{name}.preloaded", np.ones(len(keys))), bool)]
+        if len(pre):
+            rows.add(pre, src.rows(pre))
+        out.append(rows)
+        sources[name] = src
+    return out[0], out[1], sources
 
-    def act(self, states, rng=None):
-        return np.asarray(self.fn(states), np.int64)
+
+def _sim(p: dict):
+    return sims.make(p["task"], noise=p["noise"])
 
 
-def _search(p: dict, q_fn, greedy_fn):
-    sim = sims.make(p["task"], noise=p["noise"])
-    params = SearchParams(**{k: p[k] for k in PARAM_KEYS})
-    search = Search(sim, p["rule"], params, capacity=64)
-    roll = None if greedy_fn is None else EpsilonGreedy(_Greedy(greedy_fn), p["rollout_eps"],
-                                                        sim.n_actions).act
-    return sim, search, roll
+def search_params(p: dict) -> SearchParams:
+    return SearchParams(**{k: p[k] for k in SEARCH_PARAMS}, keep_rollouts=True)
 
 
-def _outputs(sim, search: Search, results) -> dict:
-    tr, n = search.tree, search.tree.n_nodes
-    order = np.argsort(tr.node_key[:n], kind="stable")
-    key = tr.node_key[:n]
-    out = {"node.key": key[order], "node.visits": tr.node_visits[:n][order],
-           "node.value_sum": tr.node_value_sum[:n][order],
-           "node.terminations": tr.node_terminations[:n][order],
-           "node.terminal": tr.node_terminal[:n][order]}
-    searched = order[tr.candidate[:n][order].any(1)]
-    child = tr.child[searched]
-    out.update({"edge.key": key[searched],
-                "edge.child_key": np.where(child == T.UNEXPANDED, -1, key[np.maximum(child, 0)]),
-                "edge.eta": tr.eta[searched], "edge.value_sum": tr.edge_value_sum[searched],
-                "edge.reward": tr.edge_reward[searched], "edge.q": tr.q[searched],
-                "edge.candidate": tr.candidate[searched]})
-    for part in ("executed", "rollouts"):
-        for f in TRANSITION_FIELDS:
-            out[f"{part}.{f}"] = np.concatenate([getattr(getattr(r, part), f) for r in results])
-        out[f"{part}.call"] = np.concatenate([np.full(len(getattr(r, part)), c, np.int64)
-                                              for c, r in enumerate(results)])
-    out["counters"] = np.array([search.explored.total, search.generated.total,
-                                search.nodes_expanded, search.sim_calls], np.int64)
-    out["candidates_mean"] = np.float64(search.candidates_mean())
+def tree_outputs(tree: Tree) -> dict[str, np.ndarray]:
+    """Tree.arrays() as the case records them: q and candidate rows only for nodes that
+    were searched (eta row non-zero), edge rewards only for sampled edges (child >= 0);
+    NaN, False and NaN elsewhere. A tree that was never cleared holds exactly that; a
+    reused planner tree holds stale rows of earlier decisions there."""
+    a = tree.arrays()
+    searched = a["eta"].sum(1) > 0
+    a["q"][~searched] = np.nan
+    a["candidate"][~searched] = False
+    a["edge_reward"][a["child"] < 0] = np.nan
+    return {f"tree.{k}": a[k] for k in TREE}
+
+
+def _policy_tree(sim, inputs: dict) -> Tree | None:
+    """The tree the planner's 'tree' roll-out reads (policy.keys [P], .eta and .value_sum
+    [P, A]), or None: the decision's own tree."""
+    if "policy.keys" not in inputs:
+        return None
+    keys = inputs["policy.keys"]
+    tr = Tree(sim.n_actions, sim.state_shape[0], max(1, len(keys)))
+    arrays, zero = tr.kernel_arrays(), np.zeros(sim.state_shape[0], np.int64)
+    for i, key in enumerate(keys.tolist()):
+        n = node_of(arrays, np.int64(key), zero, 0, False)
+        tr.eta[n], tr.edge_value_sum[n] = inputs["policy.eta"][i], inputs["policy.value_sum"][i]
+    return tr
+
+
+def _transitions(parts: list, field: str) -> dict[str, np.ndarray]:
+    out = {f"{field}.{f}": np.concatenate([getattr(getattr(r, field), f) for r in parts])
+           for f in TRANSITIONS}
+    out[f"{field}.call"] = np.concatenate([np.full(len(getattr(r, field)), k, np.int64)
+                                           for k, r in enumerate(parts)])
     return out
 
 
+def _trace(results: list) -> dict[str, np.ndarray]:
+    """Per (call, descent, depth): Eq. 3's scores [A] and the M returns G; NaN where no
+    step was committed (after a terminal state, at a terminal root)."""
+    scores = np.stack([r.trace.scores for r in results])
+    G = np.stack([r.trace.G for r in results])
+    taken = np.stack([r.trace.node for r in results]) >= 0
+    scores[~taken], G[~taken] = np.nan, np.nan
+    return {"trace.scores": scores, "trace.G": G}
+
+
+def _fills(log: list) -> dict[str, np.ndarray]:
+    n = [len(keys) for _, keys in log]
+    return {"fills.keys": np.concatenate([keys for _, keys in log] or [np.empty(0, np.int64)]),
+            "fills.table": np.repeat(np.array([t for t, _ in log], np.int64), n),
+            "fills.batch": np.repeat(np.arange(len(log), dtype=np.int64), n)}
+
+
+def _calls(sim, inputs: dict, p: dict, capacity: int, fns) -> tuple[dict, dict]:
+    """mode 'calls': Search.run once per root on one tree, with the case's uniforms."""
+    log: list = []
+    q, qr, sources = _tables(sim, inputs, log, fns)
+    search = Search(sim, p["rule"], search_params(p), capacity=capacity)
+    results, action, explored, calls, counters = [], [], [], [], []
+    for root, block in zip(inputs["roots"], inputs["U"], strict=True):
+        r = search.run(root, p["lam"], Uniforms(block), q=q, rollout=p["rollout"], qr=qr,
+                       trace=True)
+        buf = search._buf  # the kernel's buffers of the call just finished
+        c = buf.counters
+        results.append(r)
+        action.append(buf.action[0])
+        explored.append(buf.explored[0])
+        calls.append(buf.calls[0])
+        counters.append([c[K.EXPANSIONS], c[K.CANDIDATES], c[K.SEARCHED]])
+    out = {"action": np.array(action, np.int64), "explored": np.array(explored, np.int64),
+           "calls": np.array(calls, np.int64), "counters": np.array(counters, np.int64),
+           **tree_outputs(search.tree), **_transitions(results, "executed"),
+           **_transitions(results, "rollouts"), **_trace(results)}
+    if any(not np.all(inputs[f"{t}.preloaded"]) for t in ("q", "qr") if f"{t}.keys" in inputs):
+        out.update(_fills(log))
+    return out, {"sources": sources, "results": results, "tree": search.tree}
+
+
+def _planner(sim, inputs: dict, p: dict, capacity: int, fns) -> tuple[dict, dict]:
+    """mode 'planner': refdop.search.plan over every root (fresh trees, speculation), and
+    the tree of the last decision."""
+    q, _, sources = _tables(sim, inputs, [], fns, speculative=fns is None)
+    if "qr" in sources:
+        raise OracleError("a planner case reads one Q table (q.*): the planner's roll-outs "
+                          "are greedy in the planning Q")
+    sp, policy = search_params(p), _policy_tree(sim, inputs)
+    A, S = sim.n_actions, sim.state_shape[0]
+    roots, U = inputs["roots"], inputs["U"]
+    if p["rule"] != "admissible" and p["rollout"] != "q":
+        q = None
+    action, explored, calls, _ = plan(sim, p["rule"], sp, p["lam"], roots, U, q, p["rollout"],
+                                      policy, Tree(A, S, capacity), p["root"])
+    _, _, _, last = plan(sim, p["rule"], sp, p["lam"], roots[-1:], U[-1:], q, p["rollout"],
+                         policy, Tree(A, S, capacity), p["root"])
+    return {"action": action, "explored": explored, "calls": calls,
+            **tree_outputs(last)}, {"sources": sources, "results": [], "tree": last}
+
+
+def solve(inputs: dict, p: dict, capacity: int = CAPACITY, fns=None) -> tuple[dict, dict]:
+    """(outputs, {"sources": the Q tables' sources, "results": Search.run's results, with
+    their traces}) of a search case; `fns` while building one."""
+    if p.get("mode") not in ("calls", "planner"):
+        raise OracleError(f"search mode must be 'calls' or 'planner', got {p.get('mode')!r}")
+    sim = _sim(p)
+    want = (len(inputs["roots"]), p["descents"], p["H"],
+            K.row_width(sim.n_actions, p["M"], p["rollout_cap"]))
+    if tuple(inputs["U"].shape) != want:
+        raise OracleError(f"U has shape {list(inputs['U'].shape)}, the params say {list(want)}")
+    run = _calls if p["mode"] == "calls" else _planner
+    return run(sim, {k: np.ascontiguousarray(v) for k, v in inputs.items()}, p, capacity, fns)
+
+
 def compute_search(inputs: dict, p: dict) -> dict:
-    """kind search: replay the calls on the tape, with the stub Q and roll-out tables."""
-    sim = sims.make(p["task"], noise=p["noise"])
-    q_fn = greedy = None
-    if "q_table.keys" in inputs:
-        q_fn = _Table(sim, inputs["q_table.keys"], inputs["q_table.values"], "q_table")
-    if "rollout.keys" in inputs:
-        greedy = _Table(sim, inputs["rollout.keys"], inputs["rollout.actions"], "rollout")
-    sim, search, roll = _search(p, q_fn, greedy)
-    rng = Player({k[5:]: v for k, v in inputs.items() if k.startswith("tape.")})
-    results = [search.run(s, float(lam), rng, q_fn=q_fn, rollout_policy=roll)
-               for s, lam in zip(inputs["roots"], inputs["lam"], strict=True)]
-    rng.finish()
-    return _outputs(sim, search, results)
+    """kind search (module docstring)."""
+    return solve(inputs, p)[0]
 
 
 KINDS = {"search": compute_search}
 
 
-def record(p: dict, roots, lams, seed, boost=None):
-    """Run the calls on a recording Generator: (inputs, outputs of that run)."""
-    sim = sims.make(p["task"], noise=p["noise"])
-    boost = boost or {}
-    q_log = _Logged(sim, lambda k: stub_q(k, sim.n_actions, boost)) if p["rule"] == "admissible" \
-        else None
-    g_log = (_Logged(sim, lambda k: stub_q(k, sim.n_actions, boost).argmax(1))
-             if p["rollout"] == "eps-greedy" else None)
-    sim, search, roll = _search(p, q_log, g_log)
-    rng = Recorder(np.random.default_rng(seed))
-    results = [search.run(np.asarray(s, np.int64), lam, rng, q_fn=q_log, rollout_policy=roll)
-               for s, lam in zip(roots, lams, strict=True)]
-    inputs = {"roots": np.asarray(roots, np.int64), "lam": np.asarray(lams, np.float64)}
-    if q_log is not None:
-        inputs["q_table.keys"], inputs["q_table.values"] = q_log.table()
-    if g_log is not None:
-        inputs["rollout.keys"], inputs["rollout.actions"] = g_log.table()
-    inputs.update({f"tape.{k}": v for k, v in rng.arrays().items()})
-    return inputs, _outputs(sim, search, results)
-
-
-def _tolerances(out: dict) -> dict:
-    tol = {f: exact() for f in out}
-    for f in ("node.value_sum", "edge.value_sum", "candidates_mean"):
-        tol[f] = SUM_TOL
-    for f in ("edge.reward", "executed.rewards", "rollouts.rewards"):
-        tol[f] = REWARD_TOL
-    return tol
-
-
-def _case(name: str, doc: str, p: dict, roots, lams, seed, boost=None) -> Case:
-    inputs, out = record(p, roots, lams, seed, boost)
-    return Case(f"search.{name}", "search", doc, p, inputs, tolerances=_tolerances(out))
-
-
-def build(rng: np.random.Generator) -> list[Case]:
-    nav = sims.make("nav")
-    g = [15, 12, 3]
-    roots = [nav.reset(rng).tolist() for _ in range(3)]
-    base = {"task": "nav", "noise": 0.05, "rule": "admissible", "H": 4, "M": 3, "C": 0.7,
-            "gamma": 0.8, "eps_A": 0.3, "eps_mode": "probability", "rollout_cap": 10,
-            "descents": 1, "terminal": "absorbing", "keep_rollouts": False,
-            "rollout": "eps-greedy", "rollout_eps": 0.1}
-    near, goal = [14, 12, 3, *g], [15, 12, 3, *g]
-    near_key = int(nav.key(np.array(near)))
-    seeds = rng.integers(0, 2**31, 6)
-    return [
-        _case("dop.probability", "DOP (Eq. 2 read as a probability), three calls from "
-              "random roots sharing one tree; epsilon-greedy roll-outs on a greedy table",
-              base, roots, [0.5, 0.5, 0.55], seeds[0]),
-        _case("dop.offset", "DOP with Eq. 2 as printed (offset), two descents per call, "
-              "roll-out transitions kept", {**base, "eps_mode": "offset", "descents": 2,
-                                            "keep_rollouts": True}, roots[:2], [0.6, 0.6],
-              seeds[1]),
-        _case("dop.terminal_absorbing", "a root one step from the goal, whose Q favours the "
-              "goal: terminal executions (G = r / (1 - gamma)) and a terminal root (no descent)",
-              base, [near, goal, near], [0.5, 0.5, 0.5], seeds[2], {near_key: 3}),
-        _case("dop.terminal_mask", "as terminal_absorbing with terminal = 'mask' (V = 0)",
-              {**base, "terminal": "mask"}, [near, near], [0.5, 0.5], seeds[3], {near_key: 3}),
-        _case("vanilla_uct", "vanilla UCT: every action a candidate, the mean return in Eq. 3, "
-              "uniform roll-outs", {**base, "rule": "all", "H": 2, "M": 2, "rollout": "none"},
-              roots[:2], [0.5, 0.5], seeds[4]),
-        _case("random_uct", "random-UCT: one uniformly random candidate per visit",
-              {**base, "rule": "one-random", "rollout": "none"}, roots, [0.5] * 3, seeds[5]),
-    ]
+def tolerances(outputs: dict) -> tuple[dict, tuple, tuple]:
+    """(tolerance per field, the optional fields, the fields through libm)."""
+    tol = {f: exact() for f in outputs}
+    for f in ("tree.node_value_sum", "tree.edge_value_sum", "trace.G"):
+        if f in outputs:
+            tol[f] = SUM_TOL
+    for f in ("tree.edge_reward", "executed.rewards", "rollouts.rewards"):
+        if f in outputs:
+            tol[f] = REWARD_TOL
+    if "trace.scores" in outputs:
+        tol["trace.scores"] = SCORE_TOL
+    optional = tuple(f for f in outputs if f.startswith(("trace.", "fills.")))
+    return tol, optional, tuple(f for f in ("trace.scores",) if f in outputs)

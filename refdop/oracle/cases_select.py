@@ -6,13 +6,17 @@
                    C [K] and the tie-break uniform u [K] -> the scores [K, A] and the
                    selected action [K] (Eq. 3); value 'q' is DOP's Q_theta term, 'mean'
                    the UCT baselines' mean backed-up return (values are then sums)
+    policy.*       the epsilon-greedy roll-out policy: greedy actions, the explore uniforms
+                   and the random actions [K] -> the actions taken [K]
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from refdop.agent.policy import EpsilonGreedy
 from refdop.oracle.suite import Case, close, exact
+from refdop.oracle.tape import Player
 from refdop.search import tree as T
 from refdop.search.admissible import admissible_mask
 
@@ -43,7 +47,32 @@ def compute_eq3(inputs: dict, p: dict) -> dict:
             "action": np.array(actions, np.int64)}
 
 
-KINDS = {"eq2": compute_eq2, "eq3": compute_eq3}
+class _Given:
+    """A policy whose actions are given (the greedy half of the epsilon-greedy policy)."""
+
+    def __init__(self, actions):
+        self.actions = actions
+
+    def act(self, states, rng=None):
+        return self.actions
+
+
+def compute_eps_greedy(inputs: dict, p: dict) -> dict:
+    """kind eps_greedy: refdop's EpsilonGreedy.act, its two draws (the explore uniforms,
+    then the random actions) served from the inputs."""
+    K = len(inputs["greedy"])
+    tape = {"op": np.array([0, 1]), "ndim": np.array([1, 1]),
+            "dims": np.array([[K, -1], [K, -1]]), "low": np.array([0, 0]),
+            "high": np.array([0, p["n_actions"]]), "uniforms": inputs["u"],
+            "integers": inputs["random_action"]}
+    rng = Player(tape)
+    act = EpsilonGreedy(_Given(inputs["greedy"]), p["eps"], p["n_actions"]).act(
+        np.zeros((K, 1), np.int64), rng)
+    rng.finish()
+    return {"action": np.asarray(act, np.int64)}
+
+
+KINDS = {"eq2": compute_eq2, "eq3": compute_eq3, "eps_greedy": compute_eps_greedy}
 
 
 def _eq2(name: str, mode: str, doc: str, q, lam, eps, u_extra=None, u_pick=None) -> Case:
@@ -87,8 +116,21 @@ def eq2_cases(rng: np.random.Generator) -> list[Case]:
         _eq2("no_extra", "probability", "u_extra >= eps_A (equality included) adds nothing; "
              "with no outside action nothing is added either",
              [q_mix[0], q_mix[0], [0.7] * 5], 0.5, 0.3, [0.3, 0.95, 0.0], [0.5, 0.5, 0.5]),
+        _eq2("argmax_ties", "offset", "several maximisers, all below the threshold: every "
+             "one is admitted, not only the first", [[-1.0, -0.5, -0.5, -2.0, -0.5],
+                                                      [0.2, 0.1, 0.2, 0.2, -3.0]], 0.5, 0.3),
     ]
     return out
+
+
+def policy_cases(rng: np.random.Generator) -> list[Case]:
+    K, A, eps = 40, 125, 0.1
+    u = rng.random(K)
+    u[:5] = [0.0, 0.0999999999, 0.1, 0.1000000001, 0.9999999999]  # u = eps: no exploration
+    inputs = {"greedy": rng.integers(0, A, K), "u": u, "random_action": rng.integers(0, A, K)}
+    return [Case("policy.eps_greedy", "eps_greedy", "the roll-out policy: the random action "
+                 "where u < eps (strict), else the greedy one", {"eps": eps, "n_actions": A},
+                 inputs, tolerances={"action": exact()})]
 
 
 def _eq3(name: str, value: str, doc: str, values, eta, candidate, C, u) -> Case:
@@ -99,7 +141,8 @@ def _eq3(name: str, value: str, doc: str, values, eta, candidate, C, u) -> Case:
               "C": np.broadcast_to(np.asarray(C, np.float64), (K,)).copy(),
               "u": np.broadcast_to(np.asarray(u, np.float64), (K,)).copy()}
     return Case(f"eq3.{value}.{name}", "eq3", doc, {"value": value}, inputs,
-                tolerances={"scores": SCORE_TOL, "action": exact()})
+                tolerances={"scores": SCORE_TOL, "action": exact()},
+                platform=("scores",))  # libm's log
 
 
 def eq3_cases(rng: np.random.Generator) -> list[Case]:
@@ -136,4 +179,4 @@ def eq3_cases(rng: np.random.Generator) -> list[Case]:
 
 
 def build(rng: np.random.Generator) -> list[Case]:
-    return eq2_cases(rng) + eq3_cases(rng)
+    return eq2_cases(rng) + eq3_cases(rng) + policy_cases(rng)

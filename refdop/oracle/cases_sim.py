@@ -14,6 +14,7 @@ import sims
 from refdop.oracle.suite import Case, close, exact
 from sims import fetch as F
 from sims import handover as H
+from sims.base import step_batch_kernel
 
 #: reward tolerances: nav and fetch are a few float64 operations (1 - D/18; a weighted
 #: sum of sqrt and divisions); handover adds trigonometry and a pinhole projection,
@@ -33,9 +34,14 @@ def _make(task: str, params: dict):
 def compute_step(inputs: dict, params: dict) -> dict:
     """kind sim_step: one batch of transitions with the uniforms given."""
     sim = _make(params["task"], params)
-    if params["task"] == "fetch":
-        sim.valid = np.asarray(inputs["valid"], bool)  # the pose table is an input too
-    nxt, r, t = sim.step_batch_uniforms(inputs["states"], inputs["actions"], inputs["u"])
+    if params["task"] == "fetch":  # the pose table is an input too: the kernel reads it
+        states = np.ascontiguousarray(inputs["states"], np.int64)
+        nxt, r, t = np.empty_like(states), np.empty(len(states)), np.empty(len(states), bool)
+        consts = sim.jit_kernels()._replace(valid=np.ascontiguousarray(inputs["valid"], bool))
+        step_batch_kernel(consts, states, np.ascontiguousarray(inputs["actions"], np.int64),
+                          np.ascontiguousarray(inputs["u"], np.float64), nxt, r, t)
+    else:
+        nxt, r, t = sim.step_batch_uniforms(inputs["states"], inputs["actions"], inputs["u"])
     return {"next_states": nxt, "rewards": r, "terminals": t, "keys": sim.keys(nxt)}
 
 
@@ -71,12 +77,16 @@ def _step(name: str, task: str, doc: str, rows, extra=None) -> Case:
     inputs = {"states": states, "actions": actions, "u": u, **(extra or {})}
     tol = {"next_states": exact(), "rewards": REWARD_TOL[task], "terminals": exact(),
            "keys": exact()}
-    return Case(f"sim.{task}.{name}", "sim_step", doc, _params(task), inputs, tolerances=tol)
+    # handover's rewards pass through libm (trigonometry); nav's and fetch's are + - * /
+    # and sqrt only, the same bits on every machine
+    platform = ("rewards",) if task == "handover" else ()
+    return Case(f"sim.{task}.{name}", "sim_step", doc, _params(task), inputs, tolerances=tol,
+                platform=platform)
 
 
-def _observe(task: str, states, doc: str) -> Case:
-    p = {**_params(task), "obs_size": 32}
-    return Case(f"obs.{task}", "sim_observe", doc, p,
+def _observe(task: str, states, doc: str, size: int = 32, suffix: str = "") -> Case:
+    p = {**_params(task), "obs_size": size}
+    return Case(f"obs.{task}{suffix}", "sim_observe", doc, p,
                 {"states": np.array(states, np.int64)},
                 tolerances={"obs_u8": exact(), "keys": exact()})
 
@@ -91,11 +101,14 @@ def nav_cases(rng: np.random.Generator) -> list[Case]:
     g = [15, 12, 3]  # the default targets; states carry them
     sim = sims.make("nav")
     starts = np.array([sim.reset(rng) for _ in range(48)])
+    obs_states = [[0, 5, 10, *g], [14, 12, 3, *g], [15, 12, 3, *g], [1, 2, 3, 0, 6, 7],
+                  [12, 3, 15, *g]]  # the last: every robot on another robot's target
     return [
         _step("walls", "nav", "moves off the 4x4 grid stay put", [
             ([0, 5, 10, *g], _a(1, 0, 0)), ([0, 5, 10, *g], _a(4, 0, 0)),
             ([15, 0, 5, *g], _a(2, 1, 4)), ([3, 12, 7, *g], _a(3, 4, 3))]),
-        _step("collisions", "nav", "two or three robots proposing one square all stay", [
+        _step("collisions", "nav", "robots proposing one square all stay, all at once (no "
+              "index priority): [4, 6, 1] under a = 73 (all propose square 5) stays", [
             ([0, 2, 15, *g], _a(3, 4, 0)), ([4, 6, 1, *g], _a(3, 4, 2)),
             ([0, 1, 15, *g], _a(3, 0, 0))]),
         _step("swaps", "nav", "two robots that would swap squares both stay", [
@@ -115,8 +128,9 @@ def nav_cases(rng: np.random.Generator) -> list[Case]:
             ([6, 9, 4, *g], 0, (0.02, 0.123))]),
         _step("random", "nav", "reset states, random actions and uniforms",
               [(s, int(rng.integers(125)), tuple(rng.random(2))) for s in starts]),
-        _observe("nav", [[0, 5, 10, *g], [14, 12, 3, *g], [15, 12, 3, *g], [1, 2, 3, 0, 6, 7]],
-                 "RGB images: a disc per robot, a hollow square per target"),
+        _observe("nav", obs_states, "32x32: channel j alone holds target j's border and "
+                 "robot j's disc (the last state: every robot on another robot's target)"),
+        _observe("nav", obs_states, "16x16 RGB (nav's default size), as obs.nav", 16, "16"),
     ]
 
 
@@ -138,30 +152,38 @@ def _rejected(sim, kind: str):
     raise AssertionError(f"no {kind} rejection")  # the default scene has both
 
 
+def _at_edge(sim, axis: int, end: int) -> list[int]:
+    """The first valid pose (lexicographic order) whose coordinate `axis` is `end`."""
+    poses = sim.all_states()
+    return poses[poses[:, axis] == end][0].tolist()
+
+
 def fetch_cases(rng: np.random.Generator) -> list[Case]:
     sim = sims.make("fetch")
     valid = {"valid": sim.valid.copy()}
     goal = sim.goal.tolist()
     near = [goal[0] - 1, *goal[1:]]
     ik, hit = _rejected(sim, "ik"), _rejected(sim, "hit")
+    free = [8, 9, 5, 4, 4]  # a valid pose from which every action moves
     picks = [sim.reset(rng) for _ in range(48)]
+    edges = [(_at_edge(sim, j, end), a) for j, end, a in (
+        (0, 0, 3), (0, 14, 2), (1, 0, 4), (1, 12, 5), (2, 0, 1), (2, 11, 0), (3, 0, 7),
+        (3, 8, 6), (4, 0, 9), (4, 8, 8))]
     return [
         Case("sim.fetch.valid", "fetch_valid", "the pose table: IK error <= IK_TOL and no "
              "collision (an input of every fetch step case)", _params("fetch"), {},
              tolerances={"valid": exact()}),
-        _step("lattice", "fetch", "moves off the pose lattice stay put", [
-            ([0, 6, 5, 4, 4], 3), ([14, 6, 5, 4, 4], 2), ([5, 0, 5, 4, 4], 4),
-            ([5, 12, 5, 4, 4], 5), ([5, 6, 5, 8, 4], 6), ([5, 6, 5, 4, 0], 9)], valid),
+        _step("lattice", "fetch", "moves off the pose lattice stay put (valid poses at each "
+              "end of each axis)", edges, valid),
         _step("rejected", "fetch", "a move into an unreachable pose, or one where the arm "
               "meets the plant or the table, is refused", [ik, hit], valid),
         _step("yaw", "fetch", "yaw turns move iw only", [
-            ([5, 6, 5, 4, 4], 8), ([5, 6, 5, 4, 8], 8), ([5, 6, 5, 4, 4], 9)], valid),
+            (free, 8), ([*free[:4], 8], 8), (free, 9)], valid),
         _step("terminal", "fetch", "reaching the glass upright ends the episode", [
             (near, 2), (goal, 0), ([*goal[:3], 5, 4], 7), ([*goal[:4], 3], 8)], valid),
         _step("noise", "fetch", "u0 < noise replaces the action by min(floor(u1 * 10), 9)", [
-            ([5, 6, 5, 4, 4], 0, (0.0, 0.0)), ([5, 6, 5, 4, 4], 0, (0.0499, 0.95)),
-            ([5, 6, 5, 4, 4], 0, (0.05, 0.95)), ([5, 6, 5, 4, 4], 0, (0.01, 0.9999999999))],
-            valid),
+            (free, 0, (0.0, 0.0)), (free, 0, (0.0499, 0.95)), (free, 0, (0.05, 0.95)),
+            (free, 0, (0.01, 0.9999999999))], valid),
         _step("random", "fetch", "start states, random actions and uniforms",
               [(s, int(rng.integers(10)), tuple(rng.random(2))) for s in picks], valid),
         _observe("fetch", [goal, near, [0, 0, 0, 0, 0], ik[0]],
@@ -176,7 +198,8 @@ def _expert_episode(sim, rng):
     for _ in range(300):
         a = sim.expert_action(s)
         out.append((s, a))
-        s, _, term = sim.step_uniforms(s, a, 1.0, 0.0)
+        nxt, _, term = sim.step_batch_uniforms(s[None], np.array([a]), np.array([[1.0, 0.0]]))
+        s, term = nxt[0], bool(term[0])
         if term:
             return out
     raise AssertionError("the scripted handover did not finish")
@@ -189,6 +212,71 @@ def _with(state, **kw):
     return s.tolist()
 
 
+def _touching(sim, side: int, k: int):
+    """The near-touches of hand `side` at heading 0 and sway offset k: rows (d^2 - m^2, bx,
+    hx, f, by, hy, l) for the body at (bx, by), the human's base at (hx, hy), the hand at
+    lattice (f, l), with the kernel's arithmetic, m = r_ball + r_hand: hand = (cell bx +
+    o_f, cell by + o_l) (cos 0 = 1 and sin 0 = 0 add exact zeros), ball = (cell (hx +
+    sway_x) - 0.25, cell (hy + sway_y))."""
+    c = sim.jit_kernels()
+    m = c.ball_radius + c.hand_radius
+    cells = np.arange(H.DIMS[H.BX])
+    o = np.array(H.OFFSETS[side])[:, :, 0]  # [f, l, (forward, lateral, height)]
+    dx = (c.cell * cells[:, None, None] + o[None, None, :, 0, 0]) - (
+        c.cell * (cells[None, :, None] + H.SWAY[k][0]) + c.ball_ahead)
+    dy = (c.cell * cells[:, None, None] + o[None, None, 0, :, 1]) - (
+        c.cell * (cells[None, :, None] + H.SWAY[k][1]))
+    ix, iy = np.argwhere(np.abs(dx) < 0.0701), np.argwhere(np.abs(dy) < 0.0701)
+    x, y = dx[tuple(ix.T)], dy[tuple(iy.T)]
+    d2 = (x[:, None] * x[:, None] + y[None, :] * y[None, :]) - m * m
+    a, b = np.nonzero((np.abs(d2) < 1e-12) | (d2 < -1e-4))
+    rows = np.concatenate([d2[a, b][:, None], ix[a], iy[b]], 1)
+    bx, hx, f, by, hy, lat = rows[:, 1:].astype(int).T
+    n = (bx - hx) ** 2 + (by - hy) ** 2  # the body clear of the human: 0.1 sqrt(n) >= 0.45
+    lo, hi = H.BODY_CELLS
+    ok = (lo <= bx) & (bx <= hi) & (lo <= by) & (by <= hi) & (n >= 21) & np.array(
+        H.REACH[side])[f, lat, 3]
+    return rows[ok]
+
+
+def _touch_states(sim) -> dict[str, list]:
+    """Heading-0 states whose one closed hand, after a noop (the clock moves on, the human
+    sways), touches the ball in real numbers (hand and ball on a 0.01 m grid): d^2 rounds
+    to m^2 = (r_ball + r_hand)^2 ('equal': kept, the test is strict), below ('below':
+    taken) or above ('above': kept). At heading 0 the kernel's positions are + and *
+    of exact tables, so these roundings are everyone's. And 'both': both hands closed on
+    the ball (the right one takes it)."""
+    out = {"equal": [], "below": [], "above": [], "both": []}
+    base = np.array(_with(np.zeros(18, np.int64), pan=2, rl=2, ll=2, r_open=1, l_open=1,
+                          ball_level=3), np.int64)
+    kinds = (("equal", lambda d: d == 0), ("below", lambda d: (d < 0) & (d > -1e-12)),
+             ("above", lambda d: (d > 0) & (d < 1e-12)), ("both", lambda d: d < -1e-4))
+    for k in range(8):
+        rows = [_touching(sim, side, k) for side in range(2)]
+        left = {tuple(r[1:].astype(int)[[0, 1, 3, 4]]): r[1:].astype(int)
+                for r in rows[1][rows[1][:, 0] < -1e-4]}
+        for side in range(2):
+            for kind, hit in kinds:
+                for r in rows[side][hit(rows[side][:, 0])]:
+                    bx, hx, f, by, hy, lat = r[1:].astype(int).tolist()
+                    if len(out[kind]) == 3:
+                        break
+                    if kind == "both" and (side or (bx, hx, by, hy) not in left):
+                        continue
+                    s = base.copy()
+                    s[[H.BX, H.BY, H.HX, H.HY, H.CLOCK]] = bx, by, hx, hy, (3 * k - 1) % 24
+                    s[list(H.HANDS[side])] = f, lat, 3
+                    s[H.OPEN[side]] = 0
+                    if kind == "both":
+                        s[list(H.HANDS[1])] = *left[bx, hx, by, hy][[2, 5]], 3
+                        s[H.L_OPEN] = 0
+                    post = s.copy()
+                    post[H.CLOCK] = 3 * k
+                    if sim.is_valid(post):
+                        out[kind].append(s.tolist())
+    return out
+
+
 def handover_cases(rng: np.random.Generator) -> list[Case]:
     sim = sims.make("handover")
     ep = _expert_episode(sim, rng)
@@ -197,10 +285,17 @@ def handover_cases(rng: np.random.Generator) -> list[Case]:
     wall = _with(base, bx=2, by=10, heading=4)  # facing -x at the room's edge
     human = _with(base, bx=9, by=10, hx=14, hy=10, heading=0)  # 0.5 m from the human
     walk = [s for s, _ in ep[::3]] + [take_s]
+    touch = _touch_states(sim)
     return [
         _step("handover", "handover", "a closed hand touching the ball takes it (terminal); "
               "an open one at the same place does not", [
                   (take_s, take_a), (take_s, 0), (_with(take_s, r_open=1, l_open=1), 0)]),
+        _step("touch", "handover", "a noop, then a closed hand in the ball's layer takes it "
+              "when dx^2 + dy^2 < (r_ball + r_hand)^2 in float64, strictly: hands touching in "
+              "real numbers (heading 0: exact arithmetic) whose d^2 rounds to the bound or "
+              "above keep off, below take it; with both hands on the ball the right one "
+              "takes it", [(st, 0) for kind in ("equal", "below", "above", "both")
+                           for st in touch[kind]]),
         _step("body", "handover", "body moves: blocked by a wall and by the human; turns "
               "wrap the heading", [
                   (wall, 1), (wall, 2), (human, 1), (_with(base, heading=7), 3),

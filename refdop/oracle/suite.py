@@ -1,15 +1,17 @@
-"""The oracle's files: a JSON manifest and one .npy per array (schema in docs/oracle.md).
+"""The oracle's files: a JSON manifest and one .npy per array (docs/oracle.md, "Files").
 
-    DIR/manifest.json                 schema, versions, the command, the config, the cases
-    DIR/provenance.json               the git commit and library versions (not compared)
+    DIR/manifest.json                 schema, versions, the command, the config, the digest,
+                                      the cases
+    DIR/provenance.json               the git commit, library versions, sizes (not compared)
     DIR/<case>/inputs/<field>.npy     what an implementation is given
     DIR/<case>/outputs/<field>.npy    what it must compute
 
 A results directory (another implementation's outputs) has the same layout with
-`"kind": "results"`, no inputs and no tolerances. Everything written here is a
-function of the cases alone (sorted by nothing but the order they are built in, no
-time stamps, no absolute paths), so two exports give byte-identical files, except
-provenance.json, which says where the bytes came from.
+`"kind": "results"`, an `implementation`, no inputs and no tolerances. Everything in a
+vectors manifest is a function of the cases alone (no time stamps, no absolute paths),
+so two exports on one machine give byte-identical files, except provenance.json.
+The manifest's `digest` (sha256 of its canonical JSON without the digest) covers the
+tolerances, docs and file hashes: a hand-edited golden is refused.
 """
 
 from __future__ import annotations
@@ -22,16 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from refdop.errors import RefdopError
+from refdop.oracle import files, schema
+from refdop.oracle.files import OracleError
+from refdop.oracle.schema import SCHEMA, SCHEMA_VERSION
 
-SCHEMA = "refdop-oracle"
-SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
 PROVENANCE = "provenance.json"
-
-
-class OracleError(RefdopError):
-    """A missing, malformed or wrong-version oracle file (the CLI exits 2)."""
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "MANIFEST", "PROVENANCE", "OracleError", "Case",
+           "exact", "close", "write_vectors", "write_results", "read_manifest", "load_array",
+           "load_case", "digest"]
 
 
 def exact() -> dict:
@@ -50,7 +51,10 @@ class Case:
 
     name is "<stage>.<...>"; params are JSON scalars; tolerances map every output
     field to `exact()` or `close(...)`; fields in `optional` may be left out of a
-    results directory (intermediate values that help to find where an error starts).
+    results directory (intermediate values that help to find where an error starts);
+    fields in `platform` are those whose refdop value passes through BLAS or libm
+    (exp, log, pow, trigonometry), so that their last bits may differ between machines
+    (manifest `"bitwise": false`); every other output is the same bits everywhere.
     """
 
     name: str
@@ -61,127 +65,140 @@ class Case:
     outputs: dict[str, np.ndarray] = field(default_factory=dict)
     tolerances: dict[str, dict] = field(default_factory=dict)
     optional: tuple[str, ...] = ()
+    platform: tuple[str, ...] = ()
 
     @property
     def stage(self) -> str:
         return self.name.split(".")[0]
 
-
-def _save(path: pathlib.Path, a: np.ndarray) -> dict:
-    """Write one array as .npy (C order, little-endian) and describe it for the manifest."""
-    a = np.asarray(a, order="C")  # (ascontiguousarray would make a 0-d array 1-d)
-    if a.dtype.byteorder == ">":
-        a = a.astype(a.dtype.newbyteorder("<"))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.save(path, a, allow_pickle=False)
-    return {"dtype": a.dtype.name, "shape": list(a.shape),
-            "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    @property
+    def precision(self) -> str:
+        """The float precision an implementation must compute in: float32 for the float32
+        networks, float64 for everything else."""
+        return "float32" if self.params.get("dtype") == "float32" else "float64"
 
 
-def _dump_json(path: pathlib.Path, obj) -> None:
-    path.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n")
+def digest(manifest: dict) -> str:
+    """sha256 of the manifest's canonical JSON (sorted keys, no spaces) without `digest`."""
+    body = {k: v for k, v in manifest.items() if k != "digest"}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
-def write_vectors(root, cases: list[Case], meta: dict, provenance: dict) -> None:
-    """Write a vectors directory: manifest.json, provenance.json and every array."""
-    root = pathlib.Path(root)
-    root.mkdir(parents=True, exist_ok=True)
-    entries = []
+def _old_files(root: pathlib.Path) -> tuple[str, ...]:
+    """The files the manifest already in `root` names (to remove those not rewritten)."""
+    try:
+        m = files.read_json(root / MANIFEST, "manifest")
+        return tuple(ref["file"] for c in m["cases"] for part in ("inputs", "outputs")
+                     for ref in c.get(part, {}).values())
+    except (OracleError, KeyError, TypeError, AttributeError):
+        return ()
+
+
+def write_vectors(root, cases: list[Case], meta: dict, provenance: dict) -> dict:
+    """Write a vectors directory (manifest.json, provenance.json, every array) whole or not
+    at all; returns the manifest."""
     for c in cases:
-        if set(c.tolerances) != set(c.outputs):
-            raise RefdopError(f"case {c.name}: tolerances {sorted(c.tolerances)} do not match "
-                              f"outputs {sorted(c.outputs)}")
+        if set(c.tolerances) != set(c.outputs) or not set(c.platform) <= set(c.outputs):
+            raise OracleError(f"case {c.name}: tolerances {sorted(c.tolerances)} and platform "
+                              f"{sorted(c.platform)} do not match outputs {sorted(c.outputs)}")
+    with files.Staged(root, MANIFEST, "vectors") as out:
+        return _write_vectors(out, cases, meta, provenance)
+
+
+def _write_vectors(out: files.Staged, cases: list[Case], meta: dict, provenance: dict) -> dict:
+    stale, entries, nbytes = _old_files(out.root), [], 0
+    for c in cases:
         entry = {"name": c.name, "stage": c.stage, "kind": c.kind, "doc": c.doc,
-                 "params": c.params, "inputs": {}, "outputs": {}}
-        for f, a in c.inputs.items():
-            rel = f"{c.name}/inputs/{f}.npy"
-            entry["inputs"][f] = {"file": rel, **_save(root / rel, a)}
-        for f, a in c.outputs.items():
-            rel = f"{c.name}/outputs/{f}.npy"
-            entry["outputs"][f] = {"file": rel, **_save(root / rel, a),
-                                   "tolerance": c.tolerances[f],
-                                   "required": f not in c.optional}
+                 "precision": c.precision, "params": c.params, "inputs": {}, "outputs": {}}
+        for part, arrays in (("inputs", c.inputs), ("outputs", c.outputs)):
+            for f, a in arrays.items():
+                rel = f"{c.name}/{part}/{f}.npy"
+                entry[part][f] = {"file": rel, **out.save_npy(rel, a)}
+                nbytes += (out.stage / rel).stat().st_size
+                if part == "outputs":
+                    entry[part][f].update(tolerance=c.tolerances[f], required=f not in c.optional,
+                                          bitwise=f not in c.platform)
         entries.append(entry)
-    _dump_json(root / MANIFEST, {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
-                                 "kind": "vectors", **meta, "cases": entries})
-    _dump_json(root / PROVENANCE, provenance)
+    m = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "kind": "vectors", **meta,
+         "cases": entries}
+    m = {**{k: v for k, v in m.items() if k != "cases"}, "digest": digest(m), "cases": entries}
+    text = files.dumps(m)
+    out.write_text(MANIFEST, text)
+    n_files = len(out.files)
+    provenance = {**provenance, "suite": {"files": n_files,
+                                          "bytes": nbytes + len(text.encode())}}
+    out.write_text(PROVENANCE, files.dumps(provenance))
+    out.commit(stale)
+    return m
 
 
 def write_results(root, outputs: dict[str, dict[str, np.ndarray]], implementation: str) -> None:
-    """Write a results directory: {case name: {field: array}} in the vectors' layout."""
-    root = pathlib.Path(root)
-    root.mkdir(parents=True, exist_ok=True)
-    entries = []
-    for name, fields in outputs.items():
-        out = {}
-        for f, a in fields.items():
-            rel = f"{name}/outputs/{f}.npy"
-            out[f] = {"file": rel, **_save(root / rel, np.asarray(a))}
-        entries.append({"name": name, "outputs": out})
-    _dump_json(root / MANIFEST, {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
-                                 "kind": "results", "implementation": implementation,
-                                 "cases": entries})
+    """Write a results directory, {case name: {field: array}} in the vectors' layout."""
+    with files.Staged(root, MANIFEST, "results") as out:
+        stale, entries = _old_files(out.root), []
+        for name, fields in outputs.items():
+            refs = {f: {"file": f"{name}/outputs/{f}.npy"} for f in fields}
+            for f, a in fields.items():
+                refs[f].update(out.save_npy(refs[f]["file"], np.asarray(a)))
+            entries.append({"name": name, "outputs": refs})
+        out.write_text(MANIFEST, files.dumps({
+            "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "kind": "results",
+            "implementation": implementation, "cases": entries}))
+        out.commit(stale)
 
 
-def read_manifest(root, want_kind: tuple[str, ...]) -> dict:
-    """The manifest of `root`, checked: present, valid JSON, this schema and version."""
-    path = pathlib.Path(root) / MANIFEST
-    if not path.is_file():
-        raise OracleError(f"{path}: no such file (expected an oracle {' or '.join(want_kind)} "
-                          f"directory)")
-    try:
-        m = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise OracleError(f"{path}: not valid JSON ({e.msg if hasattr(e, 'msg') else e} "
-                          f"at position {getattr(e, 'pos', '?')})") from None
-    if not isinstance(m, dict) or m.get("schema") != SCHEMA:
-        raise OracleError(f"{path}: schema must be {SCHEMA!r}, got "
-                          f"{m.get('schema') if isinstance(m, dict) else type(m).__name__!r}")
-    if m.get("schema_version") != SCHEMA_VERSION:
-        raise OracleError(f"{path}: schema_version must be {SCHEMA_VERSION}, got "
-                          f"{m.get('schema_version')!r}")
-    if m.get("kind") not in want_kind:
-        raise OracleError(f"{path}: kind must be {' or '.join(want_kind)}, got {m.get('kind')!r}")
-    cases = m.get("cases")
-    if not isinstance(cases, list) or not all(
-            isinstance(c, dict) and isinstance(c.get("name"), str)
-            and isinstance(c.get("outputs"), dict) for c in cases):
-        raise OracleError(f"{path}: 'cases' must be a list of objects with a name and outputs")
+def read_manifest(root, kind: str) -> dict:
+    """The manifest of `root`, checked: the JSON Schema (schema.py), `kind`, unique case
+    names, stages, and for vectors the digest. OracleError (one line) otherwise."""
+    path = files.inside(root, MANIFEST, "manifest")
+    if not path.exists():
+        raise OracleError(f"{path}: no such file (expected an oracle {kind} directory)")
+    m = files.read_json(path, "manifest")
+    err = schema.validate(m, head_only=True)
+    if not err and m["kind"] != kind:
+        want = "an implementation's outputs" if kind == "results" else "a suite"
+        err = f"kind must be {kind!r} ({want}), got {m['kind']!r}"
+    if err or (err := schema.validate(m)):
+        raise OracleError(f"{path}: {err}")
+    names = [c["name"] for c in m["cases"]]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise OracleError(f"{path}: case {dup[0]!r} appears more than once")
+    if kind == "vectors":
+        bad = [c["name"] for c in m["cases"] if c["stage"] != c["name"].split(".")[0]]
+        if bad:
+            raise OracleError(f"{path}: case {bad[0]!r}: stage differs from its name's first "
+                              f"part")
+        if m["digest"] != digest(m):
+            raise OracleError(f"{path}: digest differs from the manifest's content: it was "
+                              f"edited by hand (a tolerance, a doc or a hash changed); "
+                              f"regenerate it with `oracle export`")
     return m
 
 
 def load_array(root, ref: dict, what: str, verify: bool = True) -> np.ndarray:
-    """The array a manifest entry points to; OracleError when missing, corrupt or unlike it."""
-    if not isinstance(ref, dict) or not isinstance(ref.get("file"), str):
-        raise OracleError(f"{what}: manifest entry has no 'file'")
-    path = pathlib.Path(root) / ref["file"]
-    if not path.is_file():
-        raise OracleError(f"{path}: no such file ({what})")
-    raw = path.read_bytes()
-    if verify and "sha256" in ref and hashlib.sha256(raw).hexdigest() != ref["sha256"]:
-        raise OracleError(f"{path}: sha256 differs from the manifest ({what}); regenerate it")
-    try:
-        a = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as e:
-        raise OracleError(f"{path}: not a readable .npy file ({what}: {e})") from None
-    if "shape" in ref and list(a.shape) != list(ref["shape"]):
-        raise OracleError(f"{path}: shape {list(a.shape)} differs from the manifest's "
-                          f"{ref['shape']} ({what})")
-    return a
+    """The array a vectors manifest entry points to, checked against its dtype, shape and
+    (verify) sha256; OracleError when missing, unsafe, corrupt or unlike its entry."""
+    path = files.inside(root, ref["file"], what)
+    h = files.npy_header(path, what)
+    if h.dtype.name != ref.get("dtype", h.dtype.name) or list(h.shape) != ref.get(
+            "shape", list(h.shape)):
+        raise OracleError(f"{path}: {h.dtype} {list(h.shape)} differs from the manifest's "
+                          f"{ref.get('dtype')} {ref.get('shape')} ({what})")
+    if verify and files.sha256(path) != ref["sha256"]:
+        raise OracleError(f"{path}: sha256 differs from the manifest ({what}); the vector was "
+                          f"edited by hand: regenerate it with `oracle export`")
+    return files.npy_data(h)
 
 
 def load_case(root, entry: dict) -> Case:
-    """A vectors manifest entry with its arrays loaded, as a Case."""
+    """A vectors manifest entry (validated by read_manifest) with its arrays, as a Case."""
     name = entry["name"]
-    try:
-        inputs = {f: load_array(root, r, f"{name} input {f}") for f, r in entry["inputs"].items()}
-        outputs, tols, optional = {}, {}, []
-        for f, r in entry["outputs"].items():
-            outputs[f] = load_array(root, r, f"{name} output {f}")
-            tols[f] = r["tolerance"]
-            if not r.get("required", True):
-                optional.append(f)
-        return Case(name, entry["kind"], entry.get("doc", ""), entry.get("params", {}), inputs,
-                    outputs, tols, tuple(optional))
-    except (KeyError, TypeError) as e:
-        raise OracleError(f"case {name}: manifest entry lacks {e}") from None
+    inputs = {f: load_array(root, r, f"{name} input {f}") for f, r in entry["inputs"].items()}
+    outs = {f: load_array(root, r, f"{name} output {f}") for f, r in entry["outputs"].items()}
+    refs = entry["outputs"].items()
+    return Case(name, entry["kind"], entry["doc"], entry["params"], inputs, outs,
+                {f: r["tolerance"] for f, r in refs},
+                tuple(f for f, r in refs if not r["required"]),
+                tuple(f for f, r in refs if not r["bitwise"]))
