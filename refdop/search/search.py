@@ -147,10 +147,19 @@ def _fill(buf: K.Buffers, q: QRows | None, qr: QRows | None) -> None:
 
 @dataclass
 class SearchResult:
-    executed: Transitions  # the executed path(s): H transitions per descent, fewer at a terminal
-    rollouts: Transitions  # roll-out transitions, recorded only when params.keep_rollouts
+    """What one call returns. executed: the executed path(s), H transitions per descent,
+    fewer at a terminal; rollouts: the roll-out transitions (recorded only with
+    params.keep_rollouts); trace: the kernel's Trace of the call (with trace=True);
+    uniforms: the call's U [D, H, row_width]; action: the root action
+    (refdop.search.tree.root_action, mode 'mean'; -1 for a terminal root); counters: the
+    call's own sim_calls, expansions, candidates (summed |A~|) and searched nodes."""
+
+    executed: Transitions
+    rollouts: Transitions
     trace: K.Trace | None = None
-    uniforms: np.ndarray | None = None  # the call's U [D, H, row_width]
+    uniforms: np.ndarray | None = None
+    action: int = -1
+    counters: dict | None = None
 
 
 class Search:
@@ -248,7 +257,9 @@ class Search:
                          buf.ex_s2[:n].copy(), buf.ex_t[:n].copy())
         ro = Transitions(buf.ro_s[:m].copy(), buf.ro_a[:m].copy(), buf.ro_r[:m].copy(),
                          buf.ro_s2[:m].copy(), buf.ro_t[:m].copy())
-        return SearchResult(ex, ro, tr, U)
+        counts = dict(sim_calls=int(c[K.SIM_CALLS]), expansions=int(c[K.EXPANSIONS]),
+                      candidates=int(c[K.CANDIDATES]), searched=int(c[K.SEARCHED]))
+        return SearchResult(ex, ro, tr, U, int(buf.action[0]), counts)
 
 
 def plan(sim, rule: str, p: SearchParams, lam: float, roots: np.ndarray, U: np.ndarray,
