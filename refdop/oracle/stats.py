@@ -7,9 +7,8 @@
     chi2_gof(...)      Pearson's goodness of fit, small expected counts pooled
     holm(...)          Holm's step-down correction over a family of tests
 
-I_x(a, b) is the regularised incomplete beta function and Q(a, x) the regularised
-upper incomplete gamma function, both by Numerical Recipes' continued fractions
-(Press et al., 3rd ed., Sec. 6.2 and 6.4), accurate to about 1e-12 here.
+The distributions (t, chi-square, Holm) come from refdop.statistics, shared with the
+claims' paired tests; this module re-exports them.
 """
 
 from __future__ import annotations
@@ -18,94 +17,7 @@ import math
 
 import numpy as np
 
-_EPS, _TINY, _ITERS = 1e-15, 1e-300, 500
-
-
-def _betacf(a: float, b: float, x: float) -> float:
-    """The continued fraction of I_x(a, b) (modified Lentz)."""
-    qab, qap, qam = a + b, a + 1.0, a - 1.0
-    c, d = 1.0, 1.0 - qab * x / qap
-    d = 1.0 / (d if abs(d) > _TINY else _TINY)
-    h = d
-    for m in range(1, _ITERS):
-        m2 = 2 * m
-        for aa in (m * (b - m) * x / ((qam + m2) * (a + m2)),
-                   -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))):
-            d = 1.0 + aa * d
-            d = 1.0 / (d if abs(d) > _TINY else _TINY)
-            c = 1.0 + aa / c
-            c = c if abs(c) > _TINY else _TINY
-            h *= d * c
-        if abs(d * c - 1.0) < _EPS:
-            break
-    return h
-
-
-def betainc(a: float, b: float, x: float) -> float:
-    """I_x(a, b), the regularised incomplete beta function, x in [0, 1]."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                     + a * math.log(x) + b * math.log1p(-x))
-    if x < (a + 1.0) / (a + b + 2.0):
-        return front * _betacf(a, b, x) / a
-    return 1.0 - front * _betacf(b, a, 1.0 - x) / b
-
-
-def t_sf(t: float, df: float) -> float:
-    """P(T > t) for Student's t with df degrees of freedom."""
-    tail = 0.5 * betainc(0.5 * df, 0.5, df / (df + t * t))
-    return tail if t >= 0 else 1.0 - tail
-
-
-def t_ppf(p: float, df: float) -> float:
-    """The t with P(T <= t) = p (bisection on t_sf, to 1e-12)."""
-    lo, hi = -1e3, 1e3
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if 1.0 - t_sf(mid, df) < p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-12:
-            break
-    return 0.5 * (lo + hi)
-
-
-def gammaincc(a: float, x: float) -> float:
-    """Q(a, x), the regularised upper incomplete gamma function."""
-    if x <= 0.0:
-        return 1.0
-    log_front = -x + a * math.log(x) - math.lgamma(a)
-    if x < a + 1.0:  # the series of P(a, x)
-        term = total = 1.0 / a
-        for n in range(1, _ITERS):
-            term *= x / (a + n)
-            total += term
-            if abs(term) < abs(total) * _EPS:
-                break
-        return 1.0 - total * math.exp(log_front)
-    b = x + 1.0 - a  # the continued fraction of Q(a, x)
-    c, d = 1.0 / _TINY, 1.0 / b
-    h = d
-    for i in range(1, _ITERS):
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        d = 1.0 / (d if abs(d) > _TINY else _TINY)
-        c = b + an / c
-        c = c if abs(c) > _TINY else _TINY
-        h *= d * c
-        if abs(d * c - 1.0) < _EPS:
-            break
-    return math.exp(log_front) * h
-
-
-def chi2_sf(x: float, k: float) -> float:
-    """P(X > x) for a chi-square with k degrees of freedom."""
-    return gammaincc(0.5 * k, 0.5 * x)
+from refdop.statistics import betainc, chi2_sf, gammaincc, holm, t_ppf, t_sf
 
 
 def mean_ci(x: np.ndarray, level: float = 0.95) -> tuple[float, float, float, float]:
@@ -156,12 +68,5 @@ def chi2_gof(counts: np.ndarray, probs: np.ndarray, min_expected: float = 5.0
     return stat, dof, chi2_sf(stat, dof)
 
 
-def holm(pvalues: list[float], alpha: float) -> list[bool]:
-    """Holm's step-down procedure: True where the test is rejected at family level alpha."""
-    order = sorted(range(len(pvalues)), key=lambda i: pvalues[i])
-    reject = [False] * len(pvalues)
-    for rank, i in enumerate(order):
-        if pvalues[i] > alpha / (len(pvalues) - rank):
-            break
-        reject[i] = True
-    return reject
+__all__ = ["betainc", "chi2_gof", "chi2_sf", "gammaincc", "holm", "mean_ci", "t_ppf", "t_sf",
+           "welch"]
