@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from refdop import algorithms
+from refdop import algorithms, statistics
 from refdop.reproduce import claims, judge, paired
 from refdop.reproduce.claims import Claim
 from refdop.reproduce.stats import Series
@@ -62,9 +62,9 @@ def test_t_cdf_matches_closed_forms_and_tables():
 
 def test_incomplete_beta_identities():
     for x in (0.0, 0.1, 0.5, 0.93, 1.0):
-        assert paired.betainc(1.0, 1.0, x) == pytest.approx(x, abs=1e-14)
-        assert paired.betainc(3.0, 1.0, x) == pytest.approx(x ** 3, abs=1e-14)
-        assert paired.betainc(2.5, 4.0, x) + paired.betainc(4.0, 2.5, 1 - x) == \
+        assert statistics.betainc(1.0, 1.0, x) == pytest.approx(x, abs=1e-14)
+        assert statistics.betainc(3.0, 1.0, x) == pytest.approx(x ** 3, abs=1e-14)
+        assert statistics.betainc(2.5, 4.0, x) + statistics.betainc(4.0, 2.5, 1 - x) == \
             pytest.approx(1.0, abs=1e-13)
 
 
