@@ -1,8 +1,9 @@
 """All of DOP's meta-parameters, in one frozen, validated dataclass.
 
-The defaults are the paper's values (Sec. 4.1). Every parameter the paper
-leaves open is here too, with its default; PAPER_NOTES.md gives the reason
-for each such choice. Use `preset(task)` for the per-task values and
+The defaults are the paper's values (Sec. 4.1) wherever the paper gives one and our
+network can use it (Adam's alpha cannot: PAPER_NOTES.md, "Deviations"). Every
+parameter the paper leaves open is here too, with its default; PAPER_NOTES.md gives
+the reason for each such choice. Use `preset(task)` for the per-task values and
 `with_overrides(config, ["key=value", ...])` for the CLI's `--set`.
 """
 
@@ -203,7 +204,9 @@ def sim_options(task: str, config: Config) -> dict[str, Any]:
 
 
 def preset(task: str) -> Config:
-    """The paper's configuration for `task` ('nav', 'fetch' or 'handover')."""
+    """refdop's configuration for `task` ('nav', 'fetch' or 'handover'): the paper's
+    values where it gives them (iterations, handover's larger alpha as a ratio), the
+    defaults elsewhere; the departures are PAPER_NOTES.md's "Deviations"."""
     if task not in PRESETS:
         raise RefdopError(f"unknown task {task!r}; choose one of {', '.join(PRESETS)}")
     return Config(**PRESETS[task])
