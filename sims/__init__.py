@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import importlib
 
+from typing import TYPE_CHECKING
+
 from sims.errors import SimulatorError
-from sims.base import Simulator
+
+if TYPE_CHECKING:
+    from sims.base import Simulator
 
 #: task name -> "module:class"; imported lazily so that `import sims` stays cheap.
 TASKS = {
@@ -37,6 +41,15 @@ def _register_gym_ids() -> None:
         if env_id not in registry:
             register(id=env_id, entry_point="sims.gym_env:make_env", kwargs={"task": task},
                      max_episode_steps=limit)
+
+
+def __getattr__(name: str):
+    # `Simulator` on first use: sims.base imports Numba, which `import sims` must not.
+    if name == "Simulator":
+        from sims.base import Simulator
+
+        return Simulator
+    raise AttributeError(f"module 'sims' has no attribute {name!r}")
 
 
 def make(task: str, **kwargs) -> Simulator:
