@@ -12,6 +12,12 @@ tables meaningful:
     per decision     planner_states, planner_sim_calls (the planner's searches)
     samples          dataset (the training set the learner holds, D^{0:i} for DOP)
     floor            random_policy_reward (a uniform random policy on the same episodes)
+    optimum          optimal_reward (the exact optimum on the same episodes; refdop.exact)
+    gap closed       gap_closed, (planner - floor) / (optimum - floor)
+    Q against Q*     exact_spearman_eval, exact_recall_eval, exact_regret_eval,
+                     exact_mae_eval (on the evaluation's states)
+    budget curve     budget_curve of the last iteration: the planner at other budgets
+                     (`Series.budget`)
 
 Two spreads, for two purposes. `Series.std` (tables, figures) is the population std
 (ddof = 0) of the runs, the spread refdop.run prints; the paired tests of the claims
@@ -21,7 +27,7 @@ Two spreads, for two purposes. `Series.std` (tables, figures) is the population 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -64,19 +70,33 @@ COLUMNS = {
     "planner_states": _key("planner_states"),
     "planner_sim_calls": _key("planner_sim_calls"),
     "samples": _key("dataset"),
+    "optimum": _key("optimal_reward"),
+    "gap_closed": _key("gap_closed"),
+    "q_spearman": _key("exact_spearman_eval"),
+    "q_recall": _key("exact_recall_eval"),
+    "q_regret": _key("exact_regret_eval"),
+    "q_mae": _key("exact_mae_eval"),
+    "vs_onestep": _key("planner_vs_onestep"),
+    "vs_optimal": _key("planner_vs_optimal"),
 }
+#: a budget curve's point: its keys in results.jsonl, by the names Series.budget uses
+BUDGET_KEYS = {"reward": "reward", "sim_calls": "sim_calls_per_decision",
+               "states": "states_per_decision"}
 
 
 @dataclass(frozen=True)
 class Series:
     """One (task, algo): every column as an array [seeds, iterations]; `seconds` [seeds]
-    is each run's wall time (the sum of its iterations' timing.total)."""
+    is each run's wall time (the sum of its iterations' timing.total); `budget` maps a
+    number of descents per decision to {reward, sim_calls, states: [seeds]}, the last
+    iteration's budget curve (empty when no seed recorded one)."""
 
     task: str
     algo: str
     seeds: tuple[int, ...]
     data: dict[str, np.ndarray]
     seconds: np.ndarray
+    budget: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -148,7 +168,20 @@ def series(stored: dict, task: str, algo: str, seeds, iterations: int) -> Series
                                for i in range(1, iterations + 1)] for s in done])
     secs = np.array([sum(stored[(task, algo, s)][i].seconds for i in range(1, iterations + 1))
                      for s in done])
-    return Series(task, algo, tuple(done), data, secs)
+    curves = [stored[(task, algo, s)][iterations].metrics.get("budget_curve") for s in done]
+    return Series(task, algo, tuple(done), data, secs, budget_points(curves))
+
+
+def budget_points(curves: list) -> dict[int, dict[str, np.ndarray]]:
+    """{descents: {reward, sim_calls, states: [seeds]}} from each seed's budget_curve
+    (a list of points, or None); a budget counts only when every seed has it."""
+    if not curves or any(not isinstance(c, list) for c in curves):
+        return {}
+    by_seed = [{int(p["descents"]): p for p in c if isinstance(p, dict) and "descents" in p}
+               for c in curves]
+    common = sorted(set.intersection(*(set(d) for d in by_seed)))
+    return {d: {name: np.array([_num(b[d].get(key)) for b in by_seed])
+                for name, key in BUDGET_KEYS.items()} for d in common}
 
 
 def runs_from_stored(stored: dict) -> dict[str, dict[str, Series]]:
@@ -176,6 +209,8 @@ def load_runs(path: str) -> dict[str, dict[str, Series]]:
 
     keep = {"planner_reward", "reward", "policy_reward", "planner_success", "success",
             "states_explored", "states_new", "states_generated", "random_policy_reward",
-            "planner_states", "planner_sim_calls", "dataset"}
+            "planner_states", "planner_sim_calls", "dataset", "optimal_reward", "gap_closed",
+            "exact_spearman_eval", "exact_recall_eval", "exact_regret_eval", "exact_mae_eval",
+            "planner_vs_onestep", "planner_vs_optimal", "budget_curve"}
     return runs_from_stored(ResultsFile(path).load(
         keep=lambda m: {k: v for k, v in m.items() if k in keep}))

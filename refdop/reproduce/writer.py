@@ -21,7 +21,7 @@ import numpy as np
 
 from refdop import __version__, algorithms
 from refdop import config as cfg
-from refdop.reproduce import blocks
+from refdop.reproduce import blocks, ground
 from refdop.reproduce.grid import Grid
 from refdop.reproduce.stats import Series
 
@@ -74,6 +74,29 @@ def task_table(runs: dict[str, Series]) -> list[str]:
                    f"states / {algorithms.label(algorithms.STATES_REFERENCE)}",
                    "planner states per decision"],
                   rows)
+
+
+def ground_section(task: str, runs: dict[str, Series]) -> list[str]:
+    """The last iteration against the exact optimum (refdop.reproduce.ground)."""
+    table = ground.ground_truth_table(runs)
+    if not table:
+        return [f"{task} has no exact solver (its states cannot be enumerated): no optimum "
+                "and no Q* here.", ""]
+    return [f"Against the exact optimum of {task} (refdop.exact; means over seeds, Q on the "
+            "evaluation's states):", ""] + table + [""]
+
+
+def budget_section(task: str, runs: dict[str, Series]) -> list[str]:
+    """The budget curves at the last iteration: the table and equal-calls comparison."""
+    table = ground.budget_table(runs)
+    if not table:
+        return []
+    return ([f"#### {task}: the planners against their budget", "",
+             "The last iteration's planner at each number of descents per decision: reward "
+             "(simulator calls / explored states per decision), means over seeds.", ""]
+            + table + ["", "Read at equal simulator calls per decision (linear in log calls "
+                       "between measured budgets, never beyond them; the best in bold):", ""]
+            + ground.equal_calls(runs) + [""])
 
 
 def _value(v) -> str:
@@ -159,9 +182,11 @@ def write(path: str, grid: Grid, runs_by_task: dict[str, dict[str, Series]],
             lines += ["No run of this task finished.", ""]
             continue
         lines += task_table(runs) + [""]
+        lines += ground_section(t, runs)
         for fig in figures.get(t, ()):
             rel = os.path.relpath(os.path.abspath(fig), here)
             lines += [f"![{t}: {os.path.basename(fig)}]({rel})", ""]
+        lines += budget_section(t, runs)
     lines += claims_section(ctx)
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
