@@ -14,7 +14,9 @@ NAME (`render`):
     claims-count         the verdicts counted, one line
     deviations           refdop.reproduce.deviations as a table
     seeds                which seeds chose what (reproduction/choices.json)
-    numbers:final-TASK   TASK's last iteration, every algorithm (mean ± std over seeds)
+    numbers:final-TASK   TASK's last iteration, every algorithm (mean ± std over seeds),
+                         with the random policy, the optimum and the gap closed
+    numbers:budget-TASK  TASK's budget curves read at equal simulator calls per decision
     numbers:learning     DOP's planner and greedy policy, iteration 1 -> the last, per task
     numbers:states-counted   nav's explored (tree) and generated (all) states, last iteration
 """
@@ -219,15 +221,29 @@ def final(ctx: Context, task: str) -> list[str]:
     if not runs:
         return [f"(no {task} run in the results)", ""]
     rows = [[algorithms.label(a), _pm(s, "reward"), _pm(s, "policy"), _pm(s, "states", 0),
-             _pm(s, "planner_states", 0)] for a, s in runs.items()]
-    floor = [float(s.final("floor")[0]) for s in runs.values()]
-    floor = [f for f in floor if math.isfinite(f)]
-    if floor:
-        rows.append(["random policy", f"{sum(floor) / len(floor):.2f}", "", "", ""])
+             _pm(s, "planner_states", 0), _pm(s, "planner_sim_calls", 0),
+             _share(s.final("gap_closed")[0])] for a, s in runs.items()]
+    for name, col in (("random policy", "floor"), ("optimum (exact)", "optimum")):
+        values = [float(s.final(col)[0]) for s in runs.values()]
+        values = [v for v in values if math.isfinite(v)]
+        if values:
+            rows.append([name, f"{sum(values) / len(values):.2f}", "", "", "", "", ""])
     n = max(s.n for s in runs.values())
     return ([f"{task}, last iteration, mean ± std over {n} seed(s) (REPRODUCTION.md):", ""]
             + table(["", "planner reward", "greedy policy", "explored states",
-                     "states per decision"], rows) + [""])
+                     "states per decision", "sim calls per decision",
+                     "gap closed (random -> optimum)"], rows) + [""])
+
+
+def _share(v: float) -> str:
+    return f"{v:.0%}" if math.isfinite(v) else NA
+
+
+def budget(ctx: Context, task: str) -> list[str]:
+    from refdop.reproduce import ground
+
+    lines = ground.equal_calls(ctx.runs.get(task, {}))
+    return lines + [""] if lines else [f"(no {task} budget curve in the results)", ""]
 
 
 def learning(ctx: Context) -> list[str]:
@@ -260,9 +276,11 @@ def render(name: str, ctx: Context) -> list[str]:
              "numbers:learning": learning, "numbers:states-counted": states_counted}
     if name in fixed:
         return fixed[name](ctx)
-    if name.startswith("numbers:final-") and name.split("-", 1)[1] in algorithms.TASKS:
-        return final(ctx, name.split("-", 1)[1])
-    known = sorted(fixed) + [f"numbers:final-{t}" for t in algorithms.TASKS]
+    kind, _, task = name.partition("-")
+    per_task = {"numbers:final": final, "numbers:budget": budget}
+    if kind in per_task and task in algorithms.TASKS:
+        return per_task[kind](ctx, task)
+    known = sorted(fixed) + [f"{k}-{t}" for k in per_task for t in algorithms.TASKS]
     raise RefdopError(f"unknown generated block {name!r}; known blocks: {', '.join(known)}")
 
 
