@@ -1,24 +1,27 @@
-"""NumPy Q-network against PyTorch: forward and full train step, side by side.
+"""The Q-network on the shapes refdop runs, against PyTorch and against the old BLAS path.
 
-    /tmp/venv/bin/python benchmarks/bench_qnet.py [--threads 2] [--quick]
+    python benchmarks/bench_qnet.py [--threads 1 2] [--quick]
 
-Each framework runs in its own subprocess (OpenBLAS's and torch's thread pools slow
-each other down inside one process) with OMP/OPENBLAS/MKL_NUM_THREADS and
-torch.set_num_threads set to the same count. Same layers and sizes (Sec. 3.1:
-conv 3x3 pad 1 with 8 filters -> max-pool 2x2 -> dense 64 ReLU -> dense 125; stride 2
-on 64x64, as refdop's default), float32, 125 actions.
+Shapes (conv 3x3 pad 1, 8 filters -> max-pool 2x2 -> dense 64 ReLU -> dense A, float32):
+nav 3x16x16 with A = 125, fetch 3x32x32 with A = 10, handover 3x32x32 with A = 25.
 
-    forward     Q(s, .) of a batch (numpy: QNetwork.q_values; torch: no_grad / inference_mode)
-    train step  Eq. 1 on one mini-batch (target forward on s', forward on s, backward)
-                + one Adam step (numpy: td_loss_and_grads + Adam.step)
+    train     one step of Eq. 1 at B = 32: the targets' forward on s', the forward and
+              backward on s, one Adam step (QNetwork.td_loss_and_grads + Adam.step)
+    forward   Q(s, .) for B = 1, 32, 256 rows (QNetwork.q_values)
+    q_update  nav, 20 passes over 400 transitions at B = 32 (refdop.nn.train.q_update,
+              260 steps), with the kernels ("new") and with the old path ("old": the
+              BLAS formulation of refdop/nn/fused.py and the NumPy Adam, step_reference)
 
-torch is timed twice: "default" (NCHW, torch.optim.Adam with default arguments,
-no_grad forward) and "fastest" (the best of NCHW / channels_last with Adam
-fused=True / foreach=True, inference_mode forward), picked per row.
-Times are in milliseconds: the per-call mean over a block of calls (about 30 ms), then
-the minimum over 20 blocks and over --rounds alternating runs of the two workers. The minimum is
-the estimate least disturbed by other processes on a shared machine; the load
-average is printed first so that a busy machine shows.
+NumPy (new and old, each measurement taken for both back to back) and torch run in
+separate subprocesses with OMP/OPENBLAS/MKL_NUM_THREADS (and torch.set_num_threads) set
+to the thread count, so that thread pools do not meet. The kernels use no threads; the
+count matters to OpenBLAS (the old path, NumPy) and torch.
+torch "default" is NCHW with torch.optim.Adam() and a no_grad forward; "best" is the
+fastest of NCHW / channels_last x Adam foreach / fused, and inference_mode forwards.
+Times: the minimum over short blocks of the mean time per call, then over --rounds
+alternating runs (the estimate least disturbed by other processes on a shared machine;
+the load average is printed first). GFLOP/s counts the dense formulas' multiply-adds
+(FLOPS below), against the machine's peak measured as a 2048^3 float32 NumPy matmul.
 """
 
 from __future__ import annotations
@@ -30,63 +33,123 @@ import subprocess
 import sys
 import time
 
-SIZES = ((1, 32, 32), (1, 64, 64))  # --channels 3 for nav's RGB images
-BATCHES = (1, 32, 256)
-N_ACTIONS, FILTERS, HIDDEN, GAMMA, LR = 125, 8, 64, 0.8, 1e-3
+SHAPES = {"nav": ((3, 16, 16), 125), "fetch": ((3, 32, 32), 10), "handover": ((3, 32, 32), 25)}
+FORWARD_B = (1, 32, 256)
+TRAIN_B, FILTERS, HIDDEN, GAMMA, LR = 32, 8, 64, 0.95, 3e-3
+
+
+def flops(shape, A: int, B: int) -> dict[str, float]:
+    """Multiply-adds x 2 of the dense formulas: a forward, and a train step (two forwards,
+    one backward without the input gradient)."""
+    C, H, W = shape
+    conv, fc1, fc2 = FILTERS * C * 9 * H * W, HIDDEN * FILTERS * (H // 2) * (W // 2), A * HIDDEN
+    fwd = 2 * (conv + fc1 + fc2)
+    bwd = 2 * (conv + 2 * fc1 + 2 * fc2)
+    return {"forward": fwd * B, "train": (2 * fwd + bwd) * B}
 
 
 def _time(fn, quick: bool) -> float:
-    """Minimum over many short blocks of the mean time per call, in ms (after a warm-up).
-
-    Short blocks give the minimum more chances to land in a quiet moment of a shared
-    machine; both workers use the same blocks.
-    """
-    for _ in range(5):
+    """Minimum over short blocks of the mean time per call, in ms (after a warm-up)."""
+    for _ in range(3):
         fn()
     t0 = time.perf_counter()
     fn()
     once = max(time.perf_counter() - t0, 1e-6)
-    per_block = max(1, int(0.03 / once))
-    blocks = []
-    for _ in range(6 if quick else 20):
+    per_block = max(1, int(0.02 / once))
+    best = float("inf")
+    for _ in range(5 if quick else 25):
         t0 = time.perf_counter()
         for _ in range(per_block):
             fn()
-        blocks.append((time.perf_counter() - t0) / per_block * 1e3)
-    return min(blocks)
+        best = min(best, (time.perf_counter() - t0) / per_block * 1e3)
+    return best
 
 
-def _inputs(shape, B):
+def _inputs(shape, A: int, B: int):
     import numpy as np
 
     rng = np.random.default_rng(B)
     obs = rng.integers(0, 256, (B, *shape), dtype=np.uint8).astype(np.float32) / 255
     nxt = rng.integers(0, 256, (B, *shape), dtype=np.uint8).astype(np.float32) / 255
-    return (obs, nxt, rng.integers(0, N_ACTIONS, B), rng.random(B), rng.random(B) < 0.1)
+    return obs, nxt, rng.integers(0, A, B), rng.random(B), rng.random(B) < 0.1
+
+
+def _old_path(net, opt):
+    """The network and optimiser as they ran before the kernels: FusedQNet (BLAS) for
+    both passes, plain dicts (no flat buffer), and the NumPy Adam."""
+    from refdop.nn.fused import FusedQNet
+    from refdop.nn.qnet import KERNEL, PAD
+
+    args = (net.obs_shape, net.conv_filters, KERNEL, net.conv_stride, PAD, net.dtype)
+    net._infer, net._train = FusedQNet(*args), FusedQNet(*args)
+    net._params = dict(net._params)
+    opt.params = net._params
+    opt.m, opt.v, opt._flat = dict(opt.m), dict(opt.v), None
+    opt.step = opt.step_reference
+
+
+def _nav_dataset(n: int = 400):
+    """n transitions between random nav states, with nav's images (the network's cost
+    depends on the images' shape only; random rewards and 5% terminal)."""
+    import numpy as np
+
+    import sims
+    from refdop.agent.dataset import Dataset
+
+    sim = sims.make("nav")
+    rng = np.random.default_rng(0)
+    ds = Dataset(sim.obs_shape, sim.state_shape, sim.state_dtype)
+    s, nxt = (np.array([sim.reset(rng) for _ in range(n)]) for _ in range(2))
+    ds.add_batch(s, sim.observe_batch_u8(s), rng.integers(0, sim.n_actions, n), rng.random(n),
+                 nxt, sim.observe_batch_u8(nxt), rng.random(n) < 0.05)
+    return ds
 
 
 def worker_numpy(quick: bool) -> dict:
+    """The kernels ("new.*") and the old path ("old.*"), each measurement taken for both
+    back to back, so that a busy machine slows both alike."""
     import numpy as np
 
     from refdop.agent.dataset import Batch
     from refdop.nn import Adam, QNetwork
+    from refdop.nn.train import q_update
+
+    def build(shape, A, old):
+        net = QNetwork(obs_shape=shape, n_actions=A, conv_filters=FILTERS, hidden=HIDDEN,
+                       rng=np.random.default_rng(0))
+        opt = Adam(net.params, lr=LR)
+        if old:
+            _old_path(net, opt)
+        return net, opt
 
     out = {}
-    for shape in SIZES:
-        for B in BATCHES:
-            net = QNetwork(obs_shape=shape, n_actions=N_ACTIONS, conv_filters=FILTERS,
-                           hidden=HIDDEN, rng=np.random.default_rng(0))
-            opt = Adam(net.params, lr=LR)
-            obs, nxt, a, r, term = _inputs(shape, B)
-            batch = Batch(obs=obs, actions=a, rewards=r, next_obs=nxt, terminals=term)
+    for task, (shape, A) in SHAPES.items():
+        obs, nxt, a, r, term = _inputs(shape, A, TRAIN_B)
+        batch = Batch(obs=obs, actions=a, rewards=r, next_obs=nxt, terminals=term)
+        for path in ("new", "old"):
+            net, opt = build(shape, A, path == "old")
 
             def train(net=net, opt=opt, batch=batch):
-                _, grads = net.td_loss_and_grads(batch, GAMMA)
-                opt.step(grads)
+                opt.step(net.td_loss_and_grads(batch, GAMMA)[1])
 
-            out[f"{shape[1]}x{B}"] = {"forward": _time(lambda net=net, obs=obs:
-                                                       net.q_values(obs), quick),
-                                      "train": _time(train, quick)}
+            out[f"{path}.{task}.train"] = _time(train, quick)
+            for B in FORWARD_B:
+                x = _inputs(shape, A, B)[0]
+                out[f"{path}.{task}.forward.{B}"] = _time(lambda net=net, x=x: net.q_values(x),
+                                                          quick)
+    ds = _nav_dataset()
+    nets = {path: build(*SHAPES["nav"], path == "old") for path in ("new", "old")}
+    for path, (net, opt) in nets.items():
+        q_update(net, opt, ds, gamma=GAMMA, batch_size=TRAIN_B, passes=1,
+                 rng=np.random.default_rng(1), iteration=0)  # warm-up (and compilation)
+        out[f"{path}.q_update"] = float("inf")
+    for _ in range(1 if quick else 3):
+        for path, (net, opt) in nets.items():
+            t0 = time.perf_counter()
+            q_update(net, opt, ds, gamma=GAMMA, batch_size=TRAIN_B, passes=20,
+                     rng=np.random.default_rng(1), iteration=1)
+            out[f"{path}.q_update"] = min(out[f"{path}.q_update"],
+                                          (time.perf_counter() - t0) * 1e3)
     return out
 
 
@@ -96,23 +159,20 @@ def worker_torch(quick: bool, threads: int) -> dict:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
 
-    def build(shape, layout):
+    def build(shape, A, layout):
         C, H, W = shape
-        stride = 2 if min(H, W) >= 64 else 1
-        Ho = (H + 2 - 3) // stride + 1
         model = torch.nn.Sequential(
-            torch.nn.Conv2d(C, FILTERS, 3, stride=stride, padding=1), torch.nn.MaxPool2d(2),
-            torch.nn.Flatten(), torch.nn.Linear(FILTERS * (Ho // 2) ** 2, HIDDEN),
-            torch.nn.ReLU(), torch.nn.Linear(HIDDEN, N_ACTIONS))
+            torch.nn.Conv2d(C, FILTERS, 3, padding=1), torch.nn.MaxPool2d(2),
+            torch.nn.Flatten(), torch.nn.Linear(FILTERS * (H // 2) * (W // 2), HIDDEN),
+            torch.nn.ReLU(), torch.nn.Linear(HIDDEN, A))
         return model.to(memory_format=layout) if layout is not None else model
 
-    def tensors(shape, B, layout):
-        obs, nxt, a, r, term = _inputs(shape, B)
+    def tensors(shape, A, B, layout):
+        obs, nxt, a, r, term = _inputs(shape, A, B)
         obs, nxt = torch.from_numpy(obs), torch.from_numpy(nxt)
         if layout is not None:
             obs, nxt = obs.to(memory_format=layout), nxt.to(memory_format=layout)
-        return (obs, nxt, torch.from_numpy(a), torch.from_numpy(r).float(),
-                torch.from_numpy(term))
+        return obs, nxt, torch.from_numpy(a), torch.from_numpy(r).float(), torch.from_numpy(term)
 
     def train_fn(model, opt, obs, nxt, a, r, term):
         def step():
@@ -126,44 +186,58 @@ def worker_torch(quick: bool, threads: int) -> dict:
             opt.step()
         return step
 
-    def forward_fn(model, obs, ctx):
+    def forward_fn(model, x, ctx):
         def fwd():
             with ctx():
-                model(obs)
+                model(x)
         return fwd
 
-    out = {}
+    out = {"_version": torch.__version__}
     layouts = {"nchw": None, "channels_last": torch.channels_last}
-    for shape in SIZES:
-        for B in BATCHES:
-            row = {}
-            model = build(shape, None)
-            obs, nxt, a, r, term = tensors(shape, B, None)
-            opt = torch.optim.Adam(model.parameters(), lr=LR)
-            row["train_default"] = _time(train_fn(model, opt, obs, nxt, a, r, term), quick)
-            row["forward_default"] = _time(forward_fn(model, obs, torch.no_grad), quick)
-            best_train, best_fwd = (float("inf"), ""), (float("inf"), "")
+    for task, (shape, A) in SHAPES.items():
+        model = build(shape, A, None)
+        opt = torch.optim.Adam(model.parameters(), lr=LR)
+        out[f"{task}.train.default"] = _time(
+            train_fn(model, opt, *tensors(shape, A, TRAIN_B, None)), quick)
+        best = (float("inf"), "")
+        for lname, layout in layouts.items():
+            for oname in ("foreach", "fused"):
+                model = build(shape, A, layout)
+                opt = torch.optim.Adam(model.parameters(), lr=LR, **{oname: True})
+                t = _time(train_fn(model, opt, *tensors(shape, A, TRAIN_B, layout)), quick)
+                best = min(best, (t, f"{lname}+{oname}"))
+        out[f"{task}.train.best"], out[f"{task}.train.best_cfg"] = best
+        for B in FORWARD_B:
+            model = build(shape, A, None)
+            x = tensors(shape, A, B, None)[0]
+            out[f"{task}.forward.{B}.default"] = _time(forward_fn(model, x, torch.no_grad),
+                                                      quick)
+            best = (float("inf"), "")
             for lname, layout in layouts.items():
-                for oname in ("fused", "foreach"):
-                    model = build(shape, layout)
-                    ts = tensors(shape, B, layout)
-                    opt = torch.optim.Adam(model.parameters(), lr=LR, **{oname: True})
-                    t = _time(train_fn(model, opt, *ts), quick)
-                    best_train = min(best_train, (t, f"{lname}+{oname}"))
-                t = _time(forward_fn(model, ts[0], torch.inference_mode), quick)
-                best_fwd = min(best_fwd, (t, lname))
-            row["train_fastest"], row["train_fastest_cfg"] = best_train
-            row["forward_fastest"], row["forward_fastest_cfg"] = best_fwd
-            out[f"{shape[1]}x{B}"] = row
-    out["_version"] = torch.__version__
+                model = build(shape, A, layout)
+                x = tensors(shape, A, B, layout)[0]
+                for cname, ctx in (("no_grad", torch.no_grad),
+                                   ("inference_mode", torch.inference_mode)):
+                    t = _time(forward_fn(model, x, ctx), quick)
+                    best = min(best, (t, f"{lname}+{cname}"))
+            out[f"{task}.forward.{B}.best"], out[f"{task}.forward.{B}.best_cfg"] = best
     return out
 
 
-def run_worker(which: str, threads: int, quick: bool, channels: int) -> dict:
+def worker_peak(quick: bool) -> dict:
+    import numpy as np
+
+    n = 1024 if quick else 2048
+    a = np.random.default_rng(0).random((n, n), dtype=np.float32)
+    b = a.T.copy()
+    best = _time(lambda: a @ b, True)
+    return {"peak_gflops": 2 * n ** 3 / best / 1e6}
+
+
+def run_worker(which: str, threads: int, quick: bool) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), OPENBLAS_NUM_THREADS=str(threads),
                MKL_NUM_THREADS=str(threads))
-    cmd = [sys.executable, __file__, "--worker", which, "--threads", str(threads),
-           "--channels", str(channels)]
+    cmd = [sys.executable, __file__, "--worker", which, "--threads", str(threads)]
     if quick:
         cmd.append("--quick")
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
@@ -174,84 +248,92 @@ def run_worker(which: str, threads: int, quick: bool, channels: int) -> dict:
 
 def _merge(runs: list[dict]) -> dict:
     """Entry-wise minimum over rounds (a "*_cfg" entry follows its time)."""
-    out = {}
+    out = dict(runs[0])
     for key in runs[0]:
-        if key.startswith("_"):
-            out[key] = runs[0][key]
+        if key.startswith("_") or key.endswith("_cfg"):
             continue
-        row = {}
-        for name in runs[0][key]:
-            if name.endswith("_cfg"):
-                continue
-            best = min(range(len(runs)), key=lambda r, n=name: runs[r][key][n])
-            row[name] = runs[best][key][name]
-            if f"{name}_cfg" in runs[best][key]:
-                row[f"{name}_cfg"] = runs[best][key][f"{name}_cfg"]
-        out[key] = row
+        best = min(runs, key=lambda r, k=key: r[key])
+        out[key] = best[key]
+        if f"{key}_cfg" in best:
+            out[f"{key}_cfg"] = best[f"{key}_cfg"]
     return out
+
+
+def report(threads: int, new: dict, old: dict, th: dict, peak: float) -> list[str]:
+    """Print one thread count's tables; return the targets missed."""
+    missed = []
+    print(f"\n== {threads} thread(s): times in ms; machine peak {peak:.1f} GFLOP/s "
+          f"(2048^3 float32 matmul, {threads} thread(s), best of the rounds)")
+    print(f"{'train B=32':>14} | {'new':>7} {'old':>7} {'new/old':>7} | {'torch':>7} "
+          f"{'best':>7} {'/dflt':>6} {'/best':>6} | {'GFLOP/s':>7} {'% peak':>6} | torch best")
+    for task, (shape, A) in SHAPES.items():
+        n, o = new[f"{task}.train"], old[f"{task}.train"]
+        d, b = th[f"{task}.train.default"], th[f"{task}.train.best"]
+        gf = flops(shape, A, TRAIN_B)["train"] / n / 1e6
+        print(f"{task:>14} | {n:7.3f} {o:7.3f} {n / o:7.2f} | {d:7.3f} {b:7.3f} {n / d:6.2f} "
+              f"{n / b:6.2f} | {gf:7.1f} {100 * gf / peak:6.1f} | "
+              f"{th[f'{task}.train.best_cfg']}")
+        if n > 0.5 * d or n > 0.8 * b:
+            missed.append(f"train {task} ({threads} threads)")
+    print(f"{'forward':>14} | {'new':>7} {'old':>7} {'new/old':>7} | {'torch':>7} "
+          f"{'best':>7} {'/dflt':>6} {'/best':>6} | {'GFLOP/s':>7} {'% peak':>6} | torch best")
+    for task, (shape, A) in SHAPES.items():
+        for B in FORWARD_B:
+            k = f"{task}.forward.{B}"
+            n, o, d, b = new[k], old[k], th[f"{k}.default"], th[f"{k}.best"]
+            gf = flops(shape, A, B)["forward"] / n / 1e6
+            print(f"{task + ' B=' + str(B):>14} | {n:7.3f} {o:7.3f} {n / o:7.2f} | {d:7.3f} "
+                  f"{b:7.3f} {n / d:6.2f} {n / b:6.2f} | {gf:7.1f} {100 * gf / peak:6.1f} | "
+                  f"{th[f'{k}.best_cfg']}")
+            if B in (1, 32) and n > 0.5 * b:
+                missed.append(f"forward {task} B={B} ({threads} threads)")
+    n, o = new["q_update"], old["q_update"]
+    print(f"q_update (nav, 20 passes over 400 transitions, B=32, 260 steps): new {n:.0f} ms, "
+          f"old {o:.0f} ms, new/old {n / o:.2f} ({1e3 * n / 260:.0f} us a step)")
+    return missed
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--quick", action="store_true", help="fewer, shorter timing blocks")
     ap.add_argument("--rounds", type=int, default=3, help="alternating runs of each worker")
-    ap.add_argument("--channels", type=int, default=1, help="image channels (nav is RGB: 3)")
-    ap.add_argument("--worker", choices=("numpy", "torch"), help=argparse.SUPPRESS)
+    ap.add_argument("--worker", choices=("numpy", "torch", "peak"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    global SIZES
-    SIZES = tuple((args.channels, h, w) for _, h, w in SIZES)
-    if args.worker == "numpy":
-        print(json.dumps(worker_numpy(args.quick)))
-        return
-    if args.worker == "torch":
-        print(json.dumps(worker_torch(args.quick, args.threads)))
+    if args.worker:
+        t = args.threads[0]
+        out = {"numpy": lambda: worker_numpy(args.quick),
+               "torch": lambda: worker_torch(args.quick, t),
+               "peak": lambda: worker_peak(args.quick)}[args.worker]()
+        print(json.dumps(out))
         return
 
     import numpy as np
 
-    from refdop.agent.dataset import Dataset
-
     with open("/proc/loadavg") as f:
         load = f.read().split()[0]
-    print(f"load average before the run: {load} (on {os.cpu_count()} CPUs)")
-    npy_runs, tch_runs = [], []
-    for _ in range(args.rounds):
-        npy_runs.append(run_worker("numpy", args.threads, args.quick, args.channels))
-        tch_runs.append(run_worker("torch", args.threads, args.quick, args.channels))
-    npy, tch = _merge(npy_runs), _merge(tch_runs)
-    print(f"numpy {np.__version__}, torch {tch.pop('_version')}, {args.threads} threads, "
-          f"float32, {args.channels}-channel images, {N_ACTIONS} actions, "
-          f"conv {FILTERS}x3x3 -> pool -> {HIDDEN} -> "
-          f"{N_ACTIONS}; times in ms (min over blocks and {args.rounds} rounds)\n")
-    head = (f"{'input':>6} {'B':>4} | {'np fwd':>7} {'th fwd':>7} {'th best':>7} {'ratio':>6} |"
-            f" {'np train':>8} {'th dflt':>8} {'th best':>8} {'/dflt':>6} {'/best':>6} | "
-            f"torch best train / fwd")
-    print(head)
-    print("-" * len(head))
-    for shape in SIZES:
-        for B in BATCHES:
-            key = f"{shape[1]}x{B}"
-            n, t = npy[key], tch[key]
-            fwd_best = min(t["forward_default"], t["forward_fastest"])
-            print(f"{shape[1]}x{shape[2]:<3} {B:>4} | {n['forward']:7.3f} "
-                  f"{t['forward_default']:7.3f} {t['forward_fastest']:7.3f} "
-                  f"{n['forward'] / fwd_best:6.2f} | {n['train']:8.3f} {t['train_default']:8.3f}"
-                  f" {t['train_fastest']:8.3f} {n['train'] / t['train_default']:6.2f} "
-                  f"{n['train'] / t['train_fastest']:6.2f} | {t['train_fastest_cfg']} / "
-                  f"{t['forward_fastest_cfg']}")
-    print("\nratio = numpy fwd / the faster torch fwd; /dflt, /best = numpy train / torch train."
-          "\nTargets (32x32, B = 1 and 32): train /dflt <= 0.5, /best <= 0.8, fwd ratio <= 0.5.")
-    for B in (1, 32):
-        n, t = npy[f"32x{B}"], tch[f"32x{B}"]
-        fwd_best = min(t["forward_default"], t["forward_fastest"])
-        ok = (n["train"] <= 0.5 * t["train_default"] and n["train"] <= 0.8 * t["train_fastest"]
-              and n["forward"] <= 0.5 * fwd_best)
-        print(f"  32x32 B={B}: {'met' if ok else 'MISSED'}")
-    for shape in ((1, 32, 32), (3, 32, 32), (1, 64, 64), (3, 64, 64)):
-        ds = Dataset(shape, (6,), np.int64)
-        print(f"dataset memory per transition, {shape} images + int64[6] states: "
-              f"{ds.memory_per_transition()} bytes")
+    print(f"load average before the run: {load} (on {os.cpu_count()} CPUs); numpy "
+          f"{np.__version__}")
+    print("nominal MFLOP (dense formulas): " + ", ".join(
+        f"{task} train {flops(s, A, TRAIN_B)['train'] / 1e6:.1f}" for task, (s, A) in
+        SHAPES.items()))
+    missed = []
+    for threads in args.threads:
+        runs = {w: [] for w in ("numpy", "torch", "peak")}
+        for _ in range(args.rounds):
+            for w in runs:
+                runs[w].append(run_worker(w, threads, args.quick))
+        peak = max(r["peak_gflops"] for r in runs["peak"])
+        npy, th = _merge(runs["numpy"]), _merge(runs["torch"])
+        if threads == args.threads[0]:
+            print(f"torch {th['_version']}")
+        new = {k[4:]: v for k, v in npy.items() if k.startswith("new.")}
+        old = {k[4:]: v for k, v in npy.items() if k.startswith("old.")}
+        missed += report(threads, new, old, th, peak)
+    print("\nnew = QNetwork's Numba kernels; old = the BLAS path (fused.py) and NumPy Adam;"
+          " /dflt, /best = new / torch.\nTargets: train /dflt <= 0.5 and /best <= 0.8; "
+          "forward /best <= 0.5 at B = 1 and 32.")
+    print("all targets met" if not missed else "MISSED: " + "; ".join(missed))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,8 @@
-"""The fast path of the Q-network (Sec. 3.1): conv + max-pool as one matmul, reused buffers.
+"""The Q-network (Sec. 3.1) as BLAS calls: conv + max-pool as one matmul, reused buffers.
+
+QNetwork runs the Numba kernels of refdop/nn/kernel.py. This earlier formulation is
+kept as a second, independent fast path: tests compare it with the reference layers
+and torch, and benchmarks/bench_qnet.py times it as the "old" path.
 
 The reference layers (refdop/nn/layers.py) compute conv2d, then max-pool 2x2. Here the
 two are fused. Pooled pixel (i, j) is the max over the 2x2 conv outputs

@@ -25,11 +25,14 @@ y is a constant either way (no gradient flows through it).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from refdop.checks import number_in, positive_int
 from refdop.errors import RefdopError
-from refdop.nn.fused import FusedQNet
+from refdop.nn.adam import FlatArrays
+from refdop.nn.kernel import KernelNet
 from refdop.nn.layers import (
     conv2d_backward,
     conv2d_forward,
@@ -121,7 +124,7 @@ def reference_forward(params: dict[str, np.ndarray], x: np.ndarray,
                       stride: int) -> tuple[np.ndarray, tuple]:
     """The network composed from the reference layers (layers.py): Q(x) (B, A) and a cache.
 
-    Slower than QNetwork's fused path, written to be read and to test it against.
+    Slower than QNetwork's kernels (kernel.py), written to be read and to test them against.
     """
     y1, c1 = conv2d_forward(x, params["conv.w"], params["conv.b"], stride, PAD)
     y2, c2 = maxpool2x2_forward(y1)
@@ -172,7 +175,8 @@ class QNetwork:
 
     Attributes
     ----------
-    params : dict name -> ndarray, updated in place by the optimiser (never rebound):
+    params : dict name -> ndarray, updated in place by the optimiser (never rebound); a
+      FlatArrays, the arrays being views of one buffer in this order:
         conv.w (F, C, 3, 3), conv.b (F,)            cross-correlation, NCHW
         fc1.w (hidden, F Hp Wp), fc1.b (hidden,)    input = pooled map flattened (f, i, j)
         fc2.w (A, hidden), fc2.b (A,)               PyTorch Linear layout, y = x @ w.T + b
@@ -193,17 +197,16 @@ class QNetwork:
         if not isinstance(rng, np.random.Generator):
             raise RefdopError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         self._setup(obs_shape, n_actions, conv_filters, hidden, conv_stride, dtype)
-        self._params = {}
         for name, shape in self.shapes.items():
             if name.endswith(".b"):
-                self._params[name] = np.zeros(shape, self.dtype)
+                self._params[name][...] = 0
                 continue
             fan_in = int(np.prod(shape[1:]))
             std = np.sqrt((1.0 if name == "fc2.w" else 2.0) / fan_in)
-            self._params[name] = (rng.standard_normal(shape) * std).astype(self.dtype)
+            self._params[name][...] = (rng.standard_normal(shape) * std).astype(self.dtype)
 
     def _setup(self, obs_shape, n_actions, conv_filters, hidden, conv_stride, dtype) -> None:
-        """Validate the architecture and build the fused kernels' buffers."""
+        """Validate the architecture; allocate the parameter buffer; set up the kernels."""
         if (not isinstance(obs_shape, (tuple, list)) or len(obs_shape) != 3
                 or any(isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 1
                        for d in obs_shape)):
@@ -224,8 +227,12 @@ class QNetwork:
                               f"{self.conv_stride + 1})")
         self.shapes = param_shapes(self.obs_shape, self.n_actions, self.conv_filters,
                                    self.hidden, self.conv_stride)
+        # All parameters are views of one buffer (in PARAM_NAMES order): Adam updates it in
+        # one pass, and the gradients of KernelNet.backward share its layout.
+        flat = np.empty(sum(math.prod(s) for s in self.shapes.values()), self.dtype)
+        self._params = FlatArrays.tiling(flat, {k: self.shapes[k] for k in PARAM_NAMES})
         args = (self.obs_shape, self.conv_filters, KERNEL, self.conv_stride, PAD, self.dtype)
-        self._infer, self._train = FusedQNet(*args), FusedQNet(*args)
+        self._infer, self._train = KernelNet(*args), KernelNet(*args)
 
     @classmethod
     def from_params(cls, params: dict[str, np.ndarray], *, obs_shape: tuple[int, int, int],
@@ -239,7 +246,6 @@ class QNetwork:
             extra = sorted(set(params) - set(PARAM_NAMES))
             raise RefdopError(f"params must be exactly {', '.join(PARAM_NAMES)}; "
                               f"missing {missing}, unknown {extra}")
-        net._params = {}
         for name in PARAM_NAMES:
             a = np.asarray(params[name])
             if a.shape != net.shapes[name]:
@@ -249,7 +255,7 @@ class QNetwork:
                 raise RefdopError(f"param {name} has dtype {a.dtype}, expected {net.dtype}")
             if not np.isfinite(a).all():
                 raise RefdopError(f"param {name} contains nan or inf")
-            net._params[name] = np.array(a, dtype=net.dtype, order="C", copy=True)
+            net._params[name][...] = a
         return net
 
     @property
@@ -287,8 +293,8 @@ class QNetwork:
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """Sec. 3.1: Q_theta(s, a) for every action a, for a batch of images of states s.
 
-        Reproducible for a given batch; a row can differ in its last bit from the same
-        observation computed in another batch (OpenBLAS picks kernels by matrix size).
+        Each row depends on its own image and the weights only: the same bits whatever
+        batch (size, position, chunk) it is computed in (refdop/nn/kernel.py).
 
         Parameters
         ----------
@@ -299,6 +305,8 @@ class QNetwork:
         q : ndarray, shape (B, A), the network's dtype; a fresh array
         """
         obs = self._check_obs(obs)
+        if 0 < len(obs) <= INFER_CHUNK:
+            return self._infer.forward(self._params, obs)
         q = np.empty((len(obs), self.n_actions), self.dtype)
         for start in range(0, len(obs), INFER_CHUNK):
             stop = start + INFER_CHUNK

@@ -36,10 +36,15 @@ def check_finite(loss: float, grads: dict[str, np.ndarray], iteration: int, step
 
     sum(g^2) is nan when any entry is nan and inf when one is inf (or when the squares
     overflow, which is a divergence too), so one dot product per array is the check.
+    Gradients that tile one buffer (KernelNet's) are first checked by one dot over it:
+    when that is finite so is each array's (up to rounding at the dtype's largest value).
     """
     where = f"Q update diverged at iteration {iteration}, step {step}"
     if not math.isfinite(loss):
         raise NumericalError(f"{where}: loss is {loss} ({advice(opt)})")
+    flat = getattr(grads, "flat", None)
+    if flat is not None and math.isfinite(_sum_of_squares(flat)):
+        return
     for name, g in grads.items():
         sq = _sum_of_squares(g)
         if not math.isfinite(sq):
