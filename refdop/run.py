@@ -11,17 +11,38 @@ and writes to the output directory:
     results.jsonl        one line per (task, algo, seed, iteration), flushed at once
     figure.png           the paper-style figure (rewards; explored states)
     qnet-seed<S>.npz     DOP's trained Q-network, one per seed, and its .sha256
+                         (qnet-<algo>-seed<S>.npz for another algorithm with a network)
 
+The seeds run on every core (--workers, default the number of cores; a sweep too small
+to pay for starting worker processes runs in this one; --workers 1 always does).
 Re-running with the same --out resumes: finished runs are skipped, unfinished
 ones are recomputed from their seed and only their missing iterations appended;
 another task or config is refused. Bad input and faults (a full disk, a read-only
-file, too little memory for the config) get one line on stderr and exit code 2;
-Ctrl-C (SIGINT) and SIGTERM stop with one line, exit 130 and 143.
+file, a link or a device where a file goes, too little memory or time for the config)
+get one line on stderr and exit code 2; Ctrl-C (SIGINT) and SIGTERM stop with one
+line, exit 130 and 143, from the moment the command starts.
 """
 
 from __future__ import annotations
 
 import os
+import signal
+import sys
+
+
+def _early_stop(signum, frame):
+    """SIGINT or SIGTERM before main() runs (the imports take a second): one line, and
+    nothing was written yet."""
+    os.write(2, f"refdop: interrupted ({signal.Signals(signum).name}) before the sweep "
+                "started; nothing was written\n".encode())
+    os._exit(128 + signum)
+
+
+# In place before any slow import or JIT load when this is the program (python -m
+# refdop.run); main() replaces them. Imported as a library, the caller's handlers stay.
+if __name__ == "__main__":
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, _early_stop)
 
 # One BLAS thread, set before NumPy loads: the network's matmuls are tiny, and a second
 # OpenBLAS thread slows them down, by 25x when another process shares the cores
@@ -30,8 +51,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import signal  # noqa: E402
-import sys  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
 
@@ -56,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=f"tasks: {', '.join(TASKS)}\nalgorithms: {', '.join(algorithms.names())}\n\n"
                "config keys (--set key=value; defaults are the paper's, Sec. 4.1; "
                "per-task presets: " + "; ".join(f"{t}: {v}" for t, v in cfg.PRESETS.items())
-               + "):\n" + cfg.help_table() + _params_help())
+               + "):\n" + cfg.help_table() + _params_help() + _maxima_help())
     p.add_argument("task", help=f"one of {', '.join(TASKS)}")
     p.add_argument("--algo", default="dop",
                    help="comma-separated algorithms, e.g. vanilla-uct,random-uct,dop "
@@ -69,10 +88,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="iterations I (default: the task's preset)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (repeatable)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes, one seed each (default: the number of cores, "
+                        "or this process alone for a sweep too small to pay for them; "
+                        "1: every seed in this process, in lockstep)")
     p.add_argument("--out", default=None, help="output directory "
                    "(default runs/<task>-<algos>-<timestamp>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
     return p
+
+
+def _maxima_help() -> str:
+    """The integer keys' upper bounds (refdop.experiment.validate), and the estimates'."""
+    from refdop.experiment import validate
+
+    keys = ", ".join(f"{k} {v}" for k, v in validate.MAXIMA.items())
+    return (f"\n\nupper bounds of the integer keys: {keys}; every algorithm's own integer key "
+            f"at most {validate.OWN_MAXIMUM}; --seeds at most {validate.MAX_SEEDS}, seeds "
+            "below 2**63. Below "
+            "them, a config whose memory estimate does not fit, or whose time estimate (a "
+            "lower bound) exceeds a day of one core, is refused before it starts.")
 
 
 def _params_help() -> str:
@@ -87,7 +122,10 @@ def _params_help() -> str:
 
 def resolve(args) -> tuple[cfg.Config, list[str], dict]:
     """The validated config, algorithm list and each algorithm's own parameters of the
-    parsed arguments."""
+    parsed arguments: every value in its range (refdop.experiment.validate), before
+    anything is built."""
+    from refdop.experiment import validate
+
     if args.task not in TASKS:
         raise RefdopError(f"unknown task {args.task!r}; choose one of {', '.join(TASKS)}")
     algos = [a.strip() for a in args.algo.split(",") if a.strip()]
@@ -100,22 +138,33 @@ def resolve(args) -> tuple[cfg.Config, list[str], dict]:
     if args.iterations is not None:
         config = cfg.with_overrides(config, [f"iterations={args.iterations}"])
     params = {a: algorithms.get(a).make_params(own[a]) for a in algos}
+    for a in algos:
+        validate.check_bounds(config, params[a])
     if args.seeds < 1:
         raise RefdopError(f"--seeds must be an integer >= 1, got {args.seeds}")
     if args.seed < 0:
         raise RefdopError(f"--seed must be an integer >= 0, got {args.seed}")
+    validate.check_seeds(args.seed, args.seeds)
+    if args.workers is not None:
+        from refdop.reproduce.executors import check_workers
+
+        check_workers(args.workers)
     return config, algos, params
 
 
 def prepare_out(path: str | None, task: str, algos: list[str]) -> str:
     """The output directory, made if need be. What goes in it is the sweep's business
     (refdop.storage.outdir): the manifest first, under the lock."""
+    from refdop.storage.files import make_dirs
+
     if path is None:
         path = os.path.join("runs", f"{task}-{'+'.join(algos)}-{time.strftime('%Y%m%d-%H%M%S')}")
+    if not path.strip():
+        raise RefdopError(f"--out must name a directory, got {path!r}")
     try:
-        os.makedirs(path, exist_ok=True)
-    except OSError as e:
-        raise RefdopError(f"cannot write to --out {path!r}: {e.strerror or e}") from None
+        make_dirs(path, follow=True)
+    except RefdopError as e:
+        raise RefdopError(f"cannot write to --out {path!r}: {e}") from None
     if not os.access(path, os.W_OK | os.X_OK):
         raise RefdopError(f"cannot write to --out {path!r}: permission denied")
     return path
@@ -153,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _on_sigterm)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         args = build_parser().parse_args(argv)
         config, algos, params = resolve(args)
@@ -160,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         from refdop.experiment.sweep import Sweep  # heavy imports only after the input is checked
 
         Sweep(args.task, algos, config, list(range(args.seed, args.seed + args.seeds)), out,
-              quiet=args.quiet, params=params).run()
+              quiet=args.quiet, params=params, workers=args.workers).run()
     except INPUT_ERRORS as e:
         return _fail(e)
     except KeyboardInterrupt as e:
@@ -174,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if threading.current_thread() is threading.main_thread():
             for sig, h in handlers.items():
+                if h is _early_stop:  # the command is over: back to Python's own
+                    h = signal.default_int_handler if sig == signal.SIGINT else signal.SIG_DFL
                 signal.signal(sig, h if h is not None else signal.SIG_DFL)
     return 0
 

@@ -8,8 +8,8 @@ Gymnasium (wrappers, `check_env`, recorders).
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
-- observation: `sim.observe_u8(state)`, uint8 `[C, H, W]` (Box(0, 255)); with
-  `obs_dtype="float32"`, `sim.observe(state)` in [0, 1] (the Q-network's input).
+- observation: `sim.observe_u8(state)`, uint8 `[C, H, W]` (Box(0, 255)), the picture the
+  Q-network reads (refdop scales it to [0, 1] itself).
 - terminated: the simulator's terminal flag; truncated: `max_steps` steps were taken
   without termination (never when max_steps is None).
 - info: `{"state": a copy of the state, "key": sim.key(state)}`.
@@ -21,11 +21,11 @@ Registered ids (`import sims` registers them; `sims.GYM_IDS`):
 
     env = gymnasium.make("refdop/Nav-v0")   # also refdop/Fetch-v0, refdop/Handover-v0
 
-builds `make_env(task)`: the simulator with its defaults (noise 0.05, 32 x 32 images)
+builds `make_env(task)`: the simulator with its defaults (noise 0.05, its image size)
 and no step limit of its own, wrapped by Gymnasium's TimeLimit at
 `max_episode_steps` = 100 (override with `gymnasium.make(id, max_episode_steps=n)`).
-Keyword arguments of `gymnasium.make` reach `make_env`: `noise`, `render_mode`,
-`obs_dtype` and the simulator's own arguments (e.g. `obs_size`).
+Keyword arguments of `gymnasium.make` reach `make_env`: `noise`, `render_mode` and the
+simulator's own arguments (e.g. `obs_size`).
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sims.errors import SimulatorError
 from sims.base import Simulator
+from sims.errors import SimulatorError
 
 
 class SimEnv(gym.Env):
@@ -45,29 +45,21 @@ class SimEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, sim: Simulator, max_steps: int | None = 100,
-                 render_mode: str | None = None, obs_dtype: str = "uint8"):
+                 render_mode: str | None = None):
         if max_steps is not None and max_steps < 1:
             raise SimulatorError(f"max_steps must be an integer >= 1 or None, got {max_steps!r}")
         if render_mode not in (None, "rgb_array"):
             raise SimulatorError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if obs_dtype not in ("uint8", "float32"):
-            raise SimulatorError(f"obs_dtype must be 'uint8' or 'float32', got {obs_dtype!r}")
         self.sim = sim
         self.max_steps = None if max_steps is None else int(max_steps)
         self.render_mode = render_mode
-        self.obs_dtype = obs_dtype
         self.action_space = gym.spaces.Discrete(sim.n_actions)
-        if obs_dtype == "uint8":
-            self.observation_space = gym.spaces.Box(0, 255, sim.obs_shape, np.uint8)
-        else:
-            self.observation_space = gym.spaces.Box(0.0, 1.0, sim.obs_shape, np.float32)
+        self.observation_space = gym.spaces.Box(0, 255, sim.obs_shape, np.uint8)
         self.state: np.ndarray | None = None
         self.t = 0
 
     def _obs(self) -> np.ndarray:
-        if self.obs_dtype == "uint8":
-            return self.sim.observe_u8(self.state)
-        return self.sim.observe(self.state)
+        return self.sim.observe_u8(self.state)
 
     def _info(self) -> dict[str, Any]:
         return {"state": self.state.copy(), "key": self.sim.key(self.state)}
@@ -103,10 +95,10 @@ class SimEnv(gym.Env):
 
 
 def make_env(task: str, noise: float = 0.05, render_mode: str | None = None,
-             obs_dtype: str = "uint8", **sim_kwargs) -> SimEnv:
+             **sim_kwargs) -> SimEnv:
     """The entry point of the registered ids: `SimEnv(sims.make(task, ...))` without a
     step limit of its own (the registration's TimeLimit truncates)."""
     import sims
 
     return SimEnv(sims.make(task, noise=noise, **sim_kwargs), max_steps=None,
-                  render_mode=render_mode, obs_dtype=obs_dtype)
+                  render_mode=render_mode)

@@ -19,13 +19,14 @@ TINY = cfg.with_overrides(cfg.preset("nav"), ["T=1", "iterations=1", "eval_episo
 
 
 @pytest.mark.parametrize("seed", [None, True, False, [1, 2], -1, "a", 1.5, 2.0, np.float64(3),
-                                  np.bool_(True), (1,)])
+                                  np.bool_(True), (1,), 2**63, 2**70])
 def test_a_bad_seed_is_refused_naming_seed(seed):
     with pytest.raises(RefdopError, match=r"^seed must be a non-negative integer"):
         run_dop(sims.make("nav"), TINY, seed)
 
 
-@pytest.mark.parametrize("seed", [0, 7, np.int64(7), np.uint8(7), 2**70])
+@pytest.mark.parametrize("seed", [0, 7, np.int64(7), np.uint8(7), 2**63 - 1,
+                                  np.uint64(2**63 - 1)])
 def test_an_integer_seed_is_accepted(seed):
     assert check_seed(seed) == int(seed)
 
@@ -49,6 +50,7 @@ def test_sim_and_config_are_type_checked(args, needle):
     assert needle in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("setting, key", [("lr=1e308", "lr"), ("adam_eps=1e-320", "adam_eps")])
 def test_divergence_is_one_line_naming_the_key_at_fault(tmp_path, setting, key):
     p = subprocess.run([sys.executable, "-m", "refdop.run", "nav", "--set", setting,

@@ -89,7 +89,12 @@ sim = sims.make(task, noise=c.noise)
 warm = cfg.with_overrides(cfg.preset(task), ["T=1", "iterations=1", "eval_episodes=1"])
 for _ in Run(sim, warm, 0, algo).iterations():  # load every kernel first
     pass
-base = memory.peak_rss()
+# what this run adds: from the resident memory now, with the peak so far forgotten
+# (Linux's clear_refs 5 resets VmHWM), since the warm-up's own peak may lie above it
+import gc; gc.collect()
+with open("/proc/self/clear_refs", "w") as fh:
+    fh.write("5")
+base = memory._status("VmRSS")
 for _ in Run(sim, c, 0, algo).iterations():
     pass
 peak = memory.peak_rss()
@@ -103,6 +108,7 @@ needs_proc = pytest.mark.skipif(memory.peak_rss() is None, reason="needs /proc/s
 
 # The dataset and the evaluation batch take longer to fill: benchmarks/bench_memory.py
 # measures them.
+@pytest.mark.benchmark
 @needs_proc
 @pytest.mark.parametrize("task, algo, sets", [
     ("nav", "dop", ["hidden=2048", "T=5", "iterations=2"]),  # the network, and the planner
@@ -129,6 +135,7 @@ def peak_rss_of_sweep(tmp_path, seeds: int) -> int:
     return int(p.stdout.split()[-1])
 
 
+@pytest.mark.benchmark
 @needs_proc
 def test_a_sweep_does_not_keep_its_finished_seeds(tmp_path):
     """Each nav run holds an 18 MB tree; 16 finished seeds kept would add 290 MB."""

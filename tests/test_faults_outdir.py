@@ -43,6 +43,7 @@ def finished(tmp_path, capsys):
 
 
 # --- one directory, one sweep ----------------------------------------------------------------
+@pytest.mark.benchmark
 def test_another_task_into_the_directory_is_refused_and_overwrites_nothing(finished, capsys):
     out, _ = finished
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
@@ -51,6 +52,7 @@ def test_another_task_into_the_directory_is_refused_and_overwrites_nothing(finis
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 
+@pytest.mark.benchmark
 def test_another_config_with_another_seed_is_refused(tmp_path, capsys):
     out = tmp_path / "run"
     base = ["nav", "--iterations", "1", "--seeds", "1", "--set", "T=2", "--quiet",
@@ -62,6 +64,7 @@ def test_another_config_with_another_seed_is_refused(tmp_path, capsys):
     assert (out / "results.jsonl").read_bytes() == before
 
 
+@pytest.mark.benchmark
 def test_more_seeds_and_algorithms_join_the_same_sweep(finished):
     out, args = finished
     assert main([*args, "--seed", "2", "--algo", "dop,vanilla-uct"]) == 0
@@ -70,6 +73,7 @@ def test_more_seeds_and_algorithms_join_the_same_sweep(finished):
                    ("vanilla-uct", 3)}
 
 
+@pytest.mark.benchmark
 def test_an_edited_manifest_is_refused(finished, capsys):
     out, args = finished
     m = json.loads((out / "manifest.json").read_text())
@@ -101,6 +105,7 @@ def _edit_line(path, lineno, edit):
     path.write_text("".join(lines))
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("edit", [
     lambda r: r["metrics"].__setitem__("reward", r["metrics"]["reward"] + 5),
     lambda r: r["metrics"]["episode_rewards"].__setitem__(0, _flip_low_bit(
@@ -113,6 +118,7 @@ def test_an_edited_line_of_a_finished_run_is_reported(finished, capsys, edit):
     one_line_error(capsys, f"{out / 'results.jsonl'}:3: the line does not match its digest")
 
 
+@pytest.mark.benchmark
 def test_identical_runs_write_identical_digests(finished, tmp_path):
     out, args = finished
     again = tmp_path / "again"
@@ -122,6 +128,7 @@ def test_identical_runs_write_identical_digests(finished, tmp_path):
     assert len(set(digests)) == len(digests)
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("damage", [
     lambda b: b[:1000] + bytes(x ^ 0xFF for x in b[1000:1010]) + b[1010:],
     lambda b: b[: len(b) // 2],
@@ -143,6 +150,7 @@ def test_a_damaged_checkpoint_of_a_finished_run_is_recomputed(finished, capsys, 
     assert without_timing(out / "results.jsonl") == before
 
 
+@pytest.mark.benchmark
 def test_a_checkpoint_without_its_digest_is_recomputed(finished, capsys):
     out, args = finished
     (out / "qnet-seed0.npz.sha256").unlink()
@@ -171,6 +179,7 @@ def _enospc_on_append(monkeypatch, after: int):
     monkeypatch.setattr(os, "write", write)
 
 
+@pytest.mark.benchmark
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc")
 def test_a_full_disk_during_the_append_is_one_line_and_leaves_no_torn_line(
         tmp_path, capsys, monkeypatch):
@@ -196,6 +205,7 @@ def test_a_directory_where_a_file_should_be_is_one_line(tmp_path, capsys, name):
     one_line_error(capsys, f"{name}: cannot", "it is a directory")
 
 
+@pytest.mark.benchmark
 def test_a_read_only_results_file_is_one_line(finished, capsys, monkeypatch):
     out, args = finished
     results = str(out / "results.jsonl")
@@ -214,6 +224,7 @@ def test_a_read_only_results_file_is_one_line(finished, capsys, monkeypatch):
                    "not writable")
 
 
+@pytest.mark.benchmark
 def test_temporary_files_of_a_killed_write_are_removed(finished, capsys):
     out, args = finished
     for name in ("qnet-seed0.npz.tmp4242", "manifest.json.tmp7", "qnet-seed1.npz.sha256.tmp9"):

@@ -49,6 +49,7 @@ def test_a_signal_stops_with_one_line_first_on_stderr(tmp_path, sig, code):
     assert "Traceback" not in err and err.count("\n") == 1, err
 
 
+@pytest.mark.benchmark
 def test_five_random_kills_then_a_resume_give_the_uninterrupted_results(tmp_path):
     ref, part = tmp_path / "ref", tmp_path / "part"
     assert subprocess.run([sys.executable, "-m", "refdop.run", *SMALL, "--quiet", "--out",

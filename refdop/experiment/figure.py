@@ -90,7 +90,8 @@ def make_figure(task: str, by_algo: dict[str, list[list[dict]]], path: str) -> N
     ax_s.set_ylabel("explored states")
     ax_s.set_xlabel("iteration i")
     ax_s.set_title("(b) States: total explored; grey = new in iteration i")
-    ax_s.legend(loc="upper left", fontsize=8)
+    if ax_s.get_legend_handles_labels()[0]:  # references alone draw no bars
+        ax_s.legend(loc="upper left", fontsize=8)
     ax_s.grid(alpha=0.3, axis="y")
     ax_s.set_xticks(np.arange(1, max(len(summarise(v)["reward_mean"])
                                      for v in by_algo.values()) + 1))

@@ -1,21 +1,25 @@
 """How much memory a run needs, estimated before it starts; a refusal when it will not fit.
 
-    est = estimate(config, sim, algo="dop", runs=1)
-    est.total      bytes: the interpreter and libraries (BASE), plus `runs` runs at their peak
+    est = estimate(config, sim, algo="dop", runs=1, processes=0)
+    est.total      bytes: the interpreter and libraries (BASE), plus `runs` runs at their
+                   peak, plus BASE for each of `processes` worker processes
     check(est)     RefdopError, one line naming the estimate and the key to lower, when
-                   est.variable (what the runs add) exceeds available_bytes()
+                   est.variable (what the runs and workers add) exceeds available_bytes();
+                   a passed estimate is remembered (`vouched`), so that a run checks its
+                   memory once, where its sweep decided how many runs to hold at once
 
 The estimate bounds the peak resident memory of one run from above, as the sum of
 its parts, in bytes (A = actions, obs = C*H*W of one image, S = bytes of one state,
 N = transitions(config) = T * descents * H * iterations, times 1 + M * rollout_cap
-when dataset_rollouts; each part is one function below):
+when dataset_rollouts; obs from config.obs_size when it is set, else from the
+simulator; each part is one function below):
 
     dataset      D^{0:I}: N * (2 obs + 2 S + 17), up to twice that while it doubles
-    network      the Q-network: its parameters in PARAM_COPIES = 7 copies (live; Adam's
-                 m, v and scratch; the gradients; pi^{i-1} and the next pi^i while both
-                 are alive), and the fused kernels' buffers (fused.py) for the rows they
-                 see: a training batch, and up to INFER_CHUNK rows of inference each for
-                 the TD targets and the policy
+    network      the Q-network: its parameters in PARAM_COPIES = 6 copies (live; Adam's
+                 m and v; the gradients; pi^{i-1} and the next pi^i while both are
+                 alive), and the kernels' buffers (nn/kernel.py) for the rows they see: a
+                 training batch, and up to INFER_CHUNK rows of inference each for the TD
+                 targets and the policy
     evaluation   one greedy step of all eval_episodes episodes: their states, keys and
                  rewards; with a Q-network, the images and Q rows of their distinct states
     Q cache      the Q rows two QPolicy objects cache, at most QPolicy.MAX_CACHED each
@@ -49,10 +53,12 @@ EPISODE_BYTES = 350  # an evaluation episode, besides its states: keys, actions,
 MISS_BUFFER = 4096  # refdop.search.search's: Q rows computed at once
 TREE_CAPACITY = 4096  # refdop.search.Search's first capacity, doubled when full
 DATASET_CAPACITY = 256  # refdop.agent.dataset.Dataset's
-PARAM_COPIES = 7
+PARAM_COPIES = 6
 #: integer keys tried, in this order, when looking for the one to lower
 KEYS = ("T", "descents", "iterations", "H", "eval_episodes", "conv_filters", "hidden",
-        "batch_size", "M", "rollout_cap")
+        "batch_size", "M", "rollout_cap", "eval_descents", "eval_horizon", "obs_size")
+#: estimates that passed `check` in this process, by (config, algo, simulator signature)
+_VOUCHED: set = set()
 
 
 def fmt(n: float) -> str:
@@ -61,6 +67,15 @@ def fmt(n: float) -> str:
         if n >= size:
             return f"{n / size:.3g} {unit}"
     return f"{int(n)} B"
+
+
+def fmt_seconds(s: float) -> str:
+    """Seconds for people: 3.2 years, 12 days, 5.1 hours, 40 min, 12 s."""
+    for unit, size in (("years", 365 * 86400), ("days", 86400), ("hours", 3600),
+                       ("min", 60)):
+        if s >= 2 * size:
+            return f"{s / size:.3g} {unit}"
+    return f"{s:.3g} s"
 
 
 @dataclass(frozen=True)
@@ -72,6 +87,8 @@ class Estimate:
     base: int = BASE
     config: object = field(default=None, repr=False, compare=False)
     shape: tuple = field(default=(), repr=False, compare=False)
+    #: worker processes that hold the runs, each with its own interpreter (BASE)
+    processes: int = 0
 
     @property
     def per_run(self) -> int:
@@ -79,8 +96,8 @@ class Estimate:
 
     @property
     def variable(self) -> int:
-        """What the runs add to the process: runs * per_run."""
-        return self.runs * self.per_run
+        """What the runs and their worker processes add: runs * per_run + processes * base."""
+        return self.runs * self.per_run + self.processes * self.base
 
     @property
     def total(self) -> int:
@@ -90,8 +107,9 @@ class Estimate:
         """The parts, largest first: '2 runs at once x 1.2 GB: dataset 1.1 GB, ...'."""
         big = sorted(self.parts.items(), key=lambda kv: -kv[1])
         parts = ", ".join(f"{k} {fmt(v)}" for k, v in big if v >= 2**20) or "all below 1 MB"
-        return f"{self.runs} runs at once x {fmt(self.per_run)}: {parts}" if self.runs > 1 \
-            else parts
+        workers = f" in {self.processes} worker processes" if self.processes else ""
+        return f"{self.runs} runs at once{workers} x {fmt(self.per_run)}: {parts}" \
+            if self.runs > 1 else parts
 
 
 def state_space(sim) -> int | None:
@@ -126,9 +144,10 @@ def dataset_bytes(c, obs: int, S: int) -> int:
 
 
 def network_bytes(c, obs_shape: tuple[int, int, int], A: int) -> int:
-    """Q_theta: PARAM_COPIES copies of the parameters, and the fused kernels' buffers for
-    the rows they see (a training batch; the TD targets' and the policies' inference)."""
-    from refdop.nn.fused import _geometry
+    """Q_theta: PARAM_COPIES copies of the parameters, and KernelNet's buffers for the
+    rows they see (a training batch; the TD targets' and the policies' inference): per
+    row the padded input, the pooled map and its int8 argmax, the hidden layer and Q, and
+    in training dL/d of the pooled map, the hidden layer and Q besides."""
     from refdop.nn.qnet import INFER_CHUNK, KERNEL, PAD, default_conv_stride, param_shapes
 
     dt, F = 4, c.conv_filters
@@ -136,16 +155,15 @@ def network_bytes(c, obs_shape: tuple[int, int, int], A: int) -> int:
     params = sum(math.prod(s) for s in param_shapes(obs_shape, A, F, c.hidden,
                                                     stride).values())
     C, H, W = obs_shape
-    Hq, Wq, Hp, Wp, P = _geometry(C, H, W, KERNEL, stride, PAD)
-    nP, K = Hp * Wp, C * P * P
-    infer = dt * (C * Hq * Wq + K * nP + 7 * F * nP + c.hidden + A)  # bytes a sample
-    train = dt * (C * Hq * Wq + K * nP + 12 * F * nP + 2 * c.hidden + A) + 3 * F * nP
+    nP = ((H + 2 * PAD - KERNEL) // stride + 1) // 2 * (((W + 2 * PAD - KERNEL) // stride
+                                                          + 1) // 2)
+    padded = C * (H + 2 * PAD + stride) * (W + 2 * PAD)
+    infer = dt * (padded + F * nP + c.hidden + A) + F * nP  # bytes a row
+    train = dt * (padded + 2 * F * nP + 2 * c.hidden + 2 * A) + F * nP
     batch = min(c.batch_size, max(transitions(c), 1))
     rows_live = min(INFER_CHUNK, max(batch, c.M))  # TD targets and the search's Q rows
     rows_policy = min(INFER_CHUNK, max(c.eval_episodes, c.M))  # evaluation and roll-outs
-    kernels = 2 * 2 * 2 * 4 * F * K * dt  # w4 and g4 of the two fused nets of two networks
-    return (PARAM_COPIES * dt * params + train * batch + infer * (rows_live + rows_policy)
-            + kernels)
+    return PARAM_COPIES * dt * params + train * batch + infer * (rows_live + rows_policy)
 
 
 def evaluation_bytes(c, obs: int, S: int, A: int, space: float, learns: bool) -> int:
@@ -216,9 +234,35 @@ def planner_bytes(c, obs: int, A: int, space: float, learns: bool) -> int:
     return total
 
 
-def estimate(config, sim, algo: str = "dop", runs: int = 1, learns: bool | None = None
-             ) -> Estimate:
-    """The peak memory of `runs` runs of `algo` on `sim` with `config` (module docstring).
+def obs_shape(config, sim) -> tuple[int, int, int]:
+    """The observation shape of `sim` built with `config`: config.obs_size decides the side
+    when it is set (square images), so that halving it shows in the estimate."""
+    C, H, W = sim.obs_shape
+    side = getattr(config, "obs_size", 0)
+    return (C, side, side) if side and (side, side) != (H, W) else (C, H, W)
+
+
+def signature(sim) -> tuple:
+    """What the estimate reads of a simulator: its class, action and state spaces, shapes."""
+    return (f"{type(sim).__module__}:{type(sim).__qualname__}", int(sim.n_actions),
+            tuple(sim.obs_shape), tuple(sim.state_shape), str(sim.state_dtype),
+            state_space(sim))
+
+
+def vouched(config, sim, algo: str) -> bool:
+    """Whether an estimate of (config, sim, algo) passed `check` in this process already."""
+    return (config, algo, signature(sim)) in _VOUCHED
+
+
+def vouch(config, sim, algo: str) -> None:
+    """Record that (config, sim, algo) fits, as decided elsewhere (a worker's client)."""
+    _VOUCHED.add((config, algo, signature(sim)))
+
+
+def estimate(config, sim, algo: str = "dop", runs: int = 1, learns: bool | None = None,
+             processes: int = 0) -> Estimate:
+    """The peak memory of `runs` runs of `algo` on `sim` with `config` (module docstring),
+    held by `processes` worker processes (0: in this one).
 
     learns: whether the algorithm has a Q-network and a dataset; by default, what its
     registry entry says (DOP does, the UCT baselines do not). The parts counted are the
@@ -231,7 +275,8 @@ def estimate(config, sim, algo: str = "dop", runs: int = 1, learns: bool | None 
         learns = bool(spec.learns) if spec is not None else True
     wanted = set(spec.memory) if spec is not None else set(algorithms.MEMORY_PARTS)
     c, A = config, sim.n_actions
-    obs = math.prod(sim.obs_shape)
+    shape = obs_shape(config, sim)
+    obs = math.prod(shape)
     S = math.prod(sim.state_shape) * sim.state_dtype.itemsize
     space = state_space(sim) or float("inf")
     parts = {"tree": tree_bytes(c, sim, spec.rule if spec is not None else "", space),
@@ -239,11 +284,11 @@ def estimate(config, sim, algo: str = "dop", runs: int = 1, learns: bool | None 
              "planner": planner_bytes(c, obs, A, space, learns)}
     if learns:
         parts["dataset"] = dataset_bytes(c, obs, S)
-        parts["network"] = network_bytes(c, tuple(sim.obs_shape), A)
+        parts["network"] = network_bytes(c, shape, A)
         parts["Q cache"] = q_cache_bytes(c, A, space)
     parts = {k: v for k, v in parts.items() if k in wanted}
     return Estimate({k: int(v) for k, v in parts.items()}, runs=runs, config=config,
-                    shape=(sim, algo, learns))
+                    shape=(sim, algo, learns), processes=processes)
 
 
 def key_to_lower(est: Estimate) -> str:
@@ -258,12 +303,23 @@ def key_to_lower(est: Estimate) -> str:
         v = getattr(est.config, k)
         if v < 2:
             continue
-        smaller = estimate(replace(est.config, **{k: v // 2}), sim, algo, est.runs, learns)
-        scored.append((est.variable - smaller.variable, v / getattr(Config, k), k))
+        smaller = estimate(replace(est.config, **{k: v // 2}), sim, algo, est.runs, learns,
+                           est.processes)
+        default = getattr(Config, k) or native_obs_size(sim)
+        scored.append((est.variable - smaller.variable, v / default, k))
     if not scored:
         return KEYS[0]
     most = max(g for g, _, _ in scored)
     return max((r, -KEYS.index(k), k) for g, r, k in scored if g >= 0.25 * most)[2]
+
+
+def native_obs_size(sim) -> int:
+    """The side of `sim`'s images when obs_size is not given (its class's default)."""
+    import inspect
+
+    p = inspect.signature(type(sim).__init__).parameters.get("obs_size")
+    d = p.default if p is not None else None
+    return d if isinstance(d, int) and d > 0 else int(sim.obs_shape[-1])
 
 
 def _proc_bytes(path: str, key: str) -> int | None:
@@ -333,6 +389,8 @@ def check(est: Estimate, available: int | None = None, what: str = "this run") -
     if available is None:
         available = available_bytes()
     if available is None or est.variable <= available:
+        if est.config is not None and est.shape:
+            _VOUCHED.add((est.config, est.shape[1], signature(est.shape[0])))
         return est
     key = key_to_lower(est)
     raise RefdopError(f"{what} needs about {fmt(est.variable)} of memory ({est.describe()}), "

@@ -11,15 +11,19 @@ Format version 1, the members of the .npz (no pickles; np.load(allow_pickle=Fals
     config_json       str    JSON of the `config` dict (or null)
     extra_json        str    JSON of the `extra` dict (or null)
 
-The file is written to a temporary name and renamed, so a crash never leaves a
-half-written checkpoint under the real name. A sweep records the file's sha256 next
-to it, in <name>.sha256 (`sha256sum -c` format), and `verify_checkpoint` checks both
-before a resume trusts a finished run's checkpoint.
+The file is written to a temporary name and renamed (refdop.storage.files.write_atomic),
+so a crash never leaves a half-written checkpoint under the real name; `checkpoint_bytes`
+gives the same bytes without a file, for a worker process to send to the one process
+that writes. A sweep records the file's sha256 next to it, in <name>.sha256
+(`sha256sum -c` format), and `verify_checkpoint` checks both before a resume trusts a
+finished run's checkpoint; which run it belongs to is refdop.storage.checkpoints' check.
+config_json and extra_json are read within refdop.storage.jsonio's bounds.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 from typing import Any
@@ -28,7 +32,8 @@ import numpy as np
 
 from refdop.errors import RefdopError
 from refdop.nn.qnet import KERNEL, PAD, PARAM_NAMES, QNetwork
-from refdop.storage.outdir import deferred_signals, write_atomic
+from refdop.storage import jsonio
+from refdop.storage.files import write_atomic
 
 FORMAT = "refdop-qnet"
 FORMAT_VERSION = 1
@@ -50,17 +55,11 @@ def _json(name: str, d: dict | None) -> str:
                           f"({_one_line(exc)})") from None
 
 
-def save_checkpoint(path: str | os.PathLike, net: QNetwork, config: dict | None = None,
-                    extra: dict | None = None) -> str:
-    """Write `net` (architecture and parameters), `config` and `extra` to `path` (.npz);
-    return the file's sha256 (hex), for `record_digest`.
-
-    `path` is used as given (np.savez would otherwise append ".npz"). config and extra
-    must be JSON-serialisable dicts (e.g. refdop.config.to_dict(config)). The file is
-    fsync'd before the rename, with SIGINT and SIGTERM held; a failed or interrupted
-    save removes its temporary file.
-    """
-    path = os.fspath(path)
+def checkpoint_bytes(net: QNetwork, config: dict | None = None,
+                     extra: dict | None = None) -> bytes:
+    """The .npz bytes of `net` (architecture and parameters), `config` and `extra`: what
+    `save_checkpoint` writes. config and extra must be JSON-serialisable dicts (e.g.
+    refdop.config.to_dict(config))."""
     arrays: dict[str, Any] = {
         "format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION, np.int64),
         "obs_shape": np.array(net.obs_shape, np.int64), "dtype": np.array(net.dtype.name),
@@ -73,28 +72,24 @@ def save_checkpoint(path: str | os.PathLike, net: QNetwork, config: dict | None 
         arrays[k] = np.array(arrays[k], np.int64)
     for name in PARAM_NAMES:
         arrays[f"param.{name}"] = net.params[name]
-    tmp = f"{path}.tmp{os.getpid()}"
-    with deferred_signals():
-        try:
-            with open(tmp, "wb") as f:
-                np.savez(f, **arrays)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except OSError as exc:
-            _remove_quietly(tmp)
-            raise RefdopError(f"checkpoint {path}: cannot write ({_one_line(exc)})") from None
-        except BaseException:
-            _remove_quietly(tmp)
-            raise
-    return file_digest(path)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
 
 
-def _remove_quietly(path: str) -> None:
-    try:
-        os.remove(path)
-    except OSError:
-        pass
+def save_checkpoint(path: str | os.PathLike, net: QNetwork, config: dict | None = None,
+                    extra: dict | None = None) -> str:
+    """Write `net`, `config` and `extra` (`checkpoint_bytes`) to `path` (.npz); return the
+    file's sha256 (hex), for `record_digest`.
+
+    `path` is used as given (np.savez would otherwise append ".npz"). The file is fsync'd
+    before the rename, with SIGINT and SIGTERM held; a failed or interrupted save removes
+    its temporary file, and a target that is not a regular file is refused.
+    """
+    path = os.fspath(path)
+    data = checkpoint_bytes(net, config, extra)
+    write_atomic(path, data)
+    return hashlib.sha256(data).hexdigest()
 
 
 def file_digest(path: str | os.PathLike) -> str:
@@ -119,16 +114,23 @@ def record_digest(path: str | os.PathLike, digest: str) -> None:
 
 
 def verify_checkpoint(path: str | os.PathLike, expect_obs_shape=None,
-                      expect_n_actions=None) -> str | None:
+                      expect_n_actions=None, expect_extra: dict | None = None) -> str | None:
     """What is wrong with a finished run's checkpoint, in words, or None when it is sound:
-    it exists, matches the digest recorded when it was written, and loads."""
+    a regular file (not a link), matching the digest recorded when it was written, that
+    loads, and whose `extra` holds every item of `expect_extra` (the run it belongs to)."""
+    from refdop.storage.files import read_bytes
+
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        return "it is missing" if not os.path.lexists(path) else "it is not a file"
+    if not os.path.lexists(path):
+        return "it is missing"
+    if os.path.islink(path) or not os.path.isfile(path):
+        return "it is not a regular file"
     try:
-        with open(digest_path(path), encoding="ascii") as f:
-            recorded = f.read().split()[0]
-    except (OSError, UnicodeDecodeError, IndexError):
+        side = read_bytes(digest_path(path), 4096, "digest file")
+        recorded = side.decode("ascii").split()[0] if side else ""
+    except (RefdopError, UnicodeDecodeError, IndexError):
+        recorded = ""
+    if len(recorded) != 64 or any(c not in "0123456789abcdef" for c in recorded):
         return "its digest file is missing or unreadable"
     try:
         actual = file_digest(path)
@@ -137,9 +139,14 @@ def verify_checkpoint(path: str | os.PathLike, expect_obs_shape=None,
     if actual != recorded:
         return "it does not match the digest recorded when it was written"
     try:
-        load_checkpoint(path, expect_obs_shape, expect_n_actions)
+        _, _, extra = load_checkpoint(path, expect_obs_shape, expect_n_actions)
     except RefdopError as exc:
         return f"it does not load ({exc})"
+    for k, want in (expect_extra or {}).items():
+        if extra.get(k) != want:
+            got = extra.get(k)
+            return (f"it belongs to another run ({k} {got!r}, this run's is {want!r})"
+                    if got is not None else f"it does not say which run it belongs to (no {k})")
     return None
 
 
@@ -180,8 +187,8 @@ def load_checkpoint(path: str | os.PathLike, expect_obs_shape: tuple[int, ...] |
     try:
         arch = {k: int(data[k]) for k in _INTS}
         obs_shape = tuple(int(d) for d in data["obs_shape"])
-        config = json.loads(str(data["config_json"]))
-        extra = json.loads(str(data["extra_json"]))
+        config = jsonio.loads(str(data["config_json"]), "config_json")
+        extra = jsonio.loads(str(data["extra_json"]), "extra_json")
     except (TypeError, ValueError) as exc:
         raise bad(f"bad header ({_one_line(exc)})") from None
     if (arch["conv_kernel"], arch["conv_pad"]) != (KERNEL, PAD):

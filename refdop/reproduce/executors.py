@@ -9,6 +9,14 @@ writes files. A worker process that dies loses only the units it was running:
   most `retries` times. Only `workers` units are in flight at once, so a unit that
   is merely queued is never charged for another unit's crash. An exception raised by
   a unit is its outcome (runs are deterministic: trying again would raise again).
+  With `messages=True`, a unit may `send()` payloads to the client while it runs
+  (refdop.run's seeds send each iteration's line), yielded as `Message`s. The workers
+  die with their client: on Linux the fork server asks the kernel for SIGKILL when the
+  client dies, and each worker for SIGKILL when the fork server dies (prctl
+  PR_SET_PDEATHSIG; the fork server would otherwise live on, as every worker holds its
+  "client alive" pipe). Workers ignore SIGINT (Ctrl-C reaches the whole process group;
+  the client alone answers it), and an interrupted client terminates them before it
+  returns.
 - Dask (distributed.Client): every unit is submitted with `retries=retries`, which
   re-runs a unit that raised; a unit whose worker died is rescheduled by the scheduler
   itself, up to its `distributed.scheduler.allowed-failures` times (default 3, set
@@ -19,8 +27,12 @@ writes files. A worker process that dies loses only the units it was running:
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
+import queue as queues
+import signal
+import sys
 import time
 import uuid
 from collections import Counter, deque
@@ -39,19 +51,70 @@ THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 @dataclass(frozen=True)
 class Outcome:
-    """One finished item: its `value`, or `error` (one line) when it failed for good."""
+    """One finished item: its `value`, or `error` (one line) when it failed for good, with
+    the exception `exc` the unit raised (None when its worker died)."""
 
     item: Any
     value: Any = None
     error: str | None = None
+    exc: BaseException | None = None
+
+
+@dataclass(frozen=True)
+class Message:
+    """What a running unit sent (`send`), as it was sent."""
+
+    payload: Any
+
+
+#: the queue to the client, in a worker process of an executor with messages
+_CHANNEL = None
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before the request: go now
+        os._exit(1)
+
+
+#: set by a client before its fork server starts: the client's pid
+CLIENT_VAR = "REFDOP_EXECUTOR_CLIENT"
+if sys.platform.startswith("linux") and os.environ.get(CLIENT_VAR) == str(os.getppid()):
+    # Imported by the fork server's preload, a direct child of the client: die with it.
+    _die_with_parent()
+
+
+def _init_worker(channel) -> None:
+    """Every worker process's first act (module docstring)."""
+    global _CHANNEL
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _CHANNEL = channel
+
+
+def send(payload) -> None:
+    """From a unit running in a worker: hand `payload` to the client (a no-op elsewhere)."""
+    if _CHANNEL is not None:
+        _CHANNEL.put(payload)
 
 
 def one_line(exc: BaseException) -> str:
     return " ".join(f"{type(exc).__name__}: {exc}".split())
 
 
-#: what the fork server imports once, so that each worker process starts warm
-PRELOAD = ["numpy", "numba", "refdop.reproduce.unit", "refdop.experiment.harness",
+#: what the fork server imports once, so that each worker process starts warm; this
+#: module first, so that the fork server is bound to its client before the slow imports
+PRELOAD = ["refdop.reproduce.executors", "numpy", "numba", "refdop.reproduce.unit",
+           "refdop.experiment.harness",
            "refdop.algorithms.dop", "refdop.algorithms.uct", "sims.nav", "sims.fetch",
            "sims.handover"]
 
@@ -65,11 +128,24 @@ def _context():
     # before their NumPy loads (the tiny matmuls only lose from more threads).
     for var in THREAD_VARS:
         os.environ.setdefault(var, "1")
+    os.environ[CLIENT_VAR] = str(os.getpid())
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
     return ctx
+
+
+MAX_WORKERS = 1024
+
+
+def check_workers(workers) -> int:
+    """--workers: an integer in [1, MAX_WORKERS]."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise RefdopError(f"--workers must be an integer >= 1, got {workers!r}")
+    if workers > MAX_WORKERS:
+        raise RefdopError(f"--workers must be an integer in [1, {MAX_WORKERS}], got {workers}")
+    return workers
 
 
 class LocalExecutor:
@@ -78,31 +154,48 @@ class LocalExecutor:
     def __init__(self, workers: int | None = None, retries: int = DEFAULT_RETRIES):
         if workers is None:
             workers = os.cpu_count() or 1
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise RefdopError(f"--workers must be an integer >= 1, got {workers!r}")
-        self.workers, self.retries = workers, retries
+        self.workers, self.retries = check_workers(workers), retries
 
     def describe(self) -> str:
         return f"{self.workers} local worker process(es)"
 
-    def _pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(self.workers, mp_context=_context())
+    def _pool(self, channel) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(self.workers, mp_context=_context(),
+                                   initializer=_init_worker, initargs=(channel,))
 
-    def run(self, fn: Callable, items: list) -> Iterator[Outcome]:
+    def run(self, fn: Callable, items: list, messages: bool = False
+            ) -> Iterator[Outcome | Message]:
         queue, tries = deque(items), Counter()
-        while queue:
-            pool = self._pool()
-            try:
-                yield from self._drain(pool, fn, queue, tries)
-            except BaseException:  # an interrupted client (or a closed generator): go now
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-            pool.shutdown(wait=True)
+        channel = _context().Queue() if messages else None
+        try:
+            while queue:
+                pool = self._pool(channel)
+                try:
+                    yield from self._drain(pool, fn, queue, tries, channel)
+                except BaseException:  # an interrupted client (or a closed generator)
+                    _stop(pool)
+                    raise
+                pool.shutdown(wait=True)
+        finally:
+            if channel is not None:
+                channel.close()
+                channel.cancel_join_thread()
 
-    def _drain(self, pool, fn, queue: deque, tries: Counter) -> Iterator[Outcome]:
+    @staticmethod
+    def _messages(channel) -> Iterator[Message]:
+        while channel is not None:
+            try:
+                payload = channel.get_nowait()
+            except queues.Empty:
+                return
+            yield Message(payload)
+
+    def _drain(self, pool, fn, queue: deque, tries: Counter, channel=None
+               ) -> Iterator[Outcome | Message]:
         """Run items from `queue` on `pool` until both are empty or the pool breaks."""
         inflight: dict = {}
         broken = False
+        poll = 0.05 if channel is not None else None
         while inflight or (queue and not broken):
             while queue and not broken and len(inflight) < self.workers:
                 item = queue.popleft()
@@ -113,7 +206,8 @@ class LocalExecutor:
                     broken = True
             if not inflight:
                 break
-            done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+            done, _ = wait(inflight, timeout=poll, return_when=FIRST_COMPLETED)
+            yield from self._messages(channel)
             for fut in done:
                 item = inflight.pop(fut)
                 try:
@@ -127,7 +221,7 @@ class LocalExecutor:
                     else:
                         queue.appendleft(item)
                 except Exception as exc:  # the unit's own failure: report it, go on
-                    yield Outcome(item, error=one_line(exc))
+                    yield Outcome(item, error=one_line(exc), exc=exc)
                 else:
                     yield Outcome(item, value)
 
@@ -135,15 +229,73 @@ class LocalExecutor:
         pass
 
 
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: cancel what is queued, SIGTERM the workers, and wait for them, so
+    that no worker outlives an interrupted client and no semaphore is left behind."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, ValueError, AttributeError):
+            pass
+    pool.shutdown(wait=True, cancel_futures=True)
+    for p in procs:
+        p.join(timeout=5)
+
+
+#: the schemes a Dask scheduler listens on, and which a client here can reach
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+
+def check_address(address) -> tuple[str, str, int]:
+    """(scheme, host, port) of a scheduler address such as tcp://host:8786, or one line."""
+    example = "e.g. tcp://127.0.0.1:8786"
+    if not isinstance(address, str) or not address.strip():
+        raise RefdopError(f"--scheduler must be the address of a Dask scheduler ({example}), "
+                          f"got {address!r}")
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    if scheme == "inproc":
+        raise RefdopError(f"--scheduler {address!r}: an inproc address names a scheduler "
+                          f"inside one process; give a running scheduler's address ({example})")
+    if scheme not in SCHEMES:
+        raise RefdopError(f"--scheduler {address!r}: unknown scheme {scheme!r}; use one of "
+                          f"{', '.join(SCHEMES)} ({example})")
+    host, colon, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not colon or not host or "/" in host or not port.isdigit() or \
+            not 1 <= int(port) <= 65535:
+        raise RefdopError(f"--scheduler {address!r}: needs a host and a port in [1, 65535] "
+                          f"({example})")
+    return scheme, host, int(port)
+
+
+def _reachable(address: str, host: str, port: int, timeout: float) -> None:
+    """One line at once when nothing listens at host:port (rather than Dask's timeout)."""
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise RefdopError(f"cannot reach the Dask scheduler at {address!r} "
+                          f"({exc.strerror or one_line(exc)}); start it, or check the "
+                          "address") from None
+
+
 class DaskExecutor:
     """Units on the Dask cluster whose scheduler listens at `address`."""
 
     def __init__(self, address: str, retries: int = DEFAULT_RETRIES, timeout: float = 15.0):
+        scheme, host, port = check_address(address)
         try:
             import distributed
         except ImportError:
             raise RefdopError("--scheduler needs Dask.distributed, an optional extra: "
                               f"{CLUSTER_EXTRA}") from None
+        if scheme != "ucx":
+            _reachable(address, host, port, min(timeout, 5.0))
         self._as_completed = distributed.as_completed
         try:
             self.client = distributed.Client(address, timeout=timeout, set_as_default=False)

@@ -25,12 +25,15 @@ DEFAULT_SEEDS = 10
 @dataclass(frozen=True)
 class Unit:
     """One unit of work: one (task, algo, seed) run with its full config
-    (refdop.algorithms.run_config: Config's keys and the algorithm's own parameters)."""
+    (refdop.algorithms.run_config: Config's keys and the algorithm's own parameters).
+    `vouched`: its client checked its memory for every worker at once (local workers);
+    False where the client cannot know the workers' memory (a Dask cluster)."""
 
     task: str
     algo: str
     seed: int
     config: dict = field(hash=False)
+    vouched: bool = field(default=False, compare=False)
 
     @property
     def key(self) -> tuple[str, str, int]:

@@ -1,17 +1,27 @@
 """The unit of work: one (task, algo, seed) run, start to end, in whichever process.
 
-`run_unit(unit)` is what a local worker process or a Dask worker executes. It writes
-no file the client can see: it returns the run's results lines and the bytes of its
-checkpoint, and the client alone appends and saves them (store.py). It is a plain
-module-level function of an installed package, so it pickles by reference.
+`run_unit(unit)` is what a local worker process or a Dask worker executes, for
+`refdop.reproduce` and for the seeds `refdop.run` spreads over its cores. It writes no
+file: it returns the run's results lines (refdop.storage.results.Record) and the bytes
+of its checkpoint, and the client alone appends and saves them. While it runs, it
+sends each iteration's line but the last to the client (refdop.reproduce.executors.send,
+a no-op where nobody listens), so that the client can write it, print the table and
+move the progress bar as the run goes; the last comes with the checkpoint, which is
+saved first. It is a plain module-level function of an installed package, so it
+pickles by reference.
+
+A local client checked the run's memory and time before it dispatched it, for every
+worker at once (refdop.experiment.validate.check_cost); such a unit (`vouched`) does
+not estimate them again (refdop.experiment.memory.vouch). On a Dask cluster the worker
+checks them itself.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import socket
-import tempfile
 import time
 from dataclasses import dataclass
 
@@ -26,6 +36,8 @@ class UnitResult:
     checkpoint: the .npz bytes of the trained network, or None when the algorithm has none.
     seconds, cpu_seconds: the unit's wall and CPU time in its worker (the CPU time is
     what the unit costs where other processes share the cores); worker: 'host:pid'.
+    records: the lines as made (text, digest, metrics), so that the client never parses
+    them again; empty for a result built by hand from `lines`.
     """
 
     unit: Unit
@@ -34,40 +46,43 @@ class UnitResult:
     seconds: float
     worker: str
     cpu_seconds: float = float("nan")
+    records: tuple = ()
 
 
-def _normalised(x):
-    """x as it reads back from JSON (tuples become lists, NumPy floats plain floats)."""
-    return json.loads(json.dumps(x, sort_keys=True, allow_nan=False))
+@functools.lru_cache(maxsize=4)  # building a simulator (fetch's) takes seconds
+def _sim(task: str, config_json: str):
+    from refdop import config as cfg
+    from refdop.experiment.harness import make_sim
 
-
-def _checkpoint_bytes(run, unit: Unit) -> bytes | None:
-    """The run's network as .npz bytes, through a private temporary file."""
-    net = run.algorithm.checkpoint()
-    if net is None:
-        return None
-    from refdop.nn.checkpoint import save_checkpoint
-
-    with tempfile.TemporaryDirectory(prefix="refdop-unit-") as tmp:
-        path = os.path.join(tmp, "qnet.npz")
-        save_checkpoint(path, net, config=unit.config,
-                        extra=dict(task=unit.task, algo=unit.algo, seed=unit.seed))
-        with open(path, "rb") as fh:
-            return fh.read()
+    return make_sim(task, cfg.from_dict(json.loads(config_json)))
 
 
 def run_unit(unit: Unit) -> UnitResult:
     """Run `unit` to its last iteration and return its lines and checkpoint."""
     from refdop import algorithms
-    from refdop.experiment.harness import Run, make_sim
-    from refdop.storage.results import record_line
+    from refdop import config as cfg
+    from refdop.experiment import memory
+    from refdop.experiment.harness import Run
+    from refdop.reproduce.executors import send
+    from refdop.storage import checkpoints
+    from refdop.storage.results import make_record
 
     t0, c0 = time.perf_counter(), time.process_time()
     config, params = algorithms.from_run_config(unit.algo, unit.config)
-    run = Run(make_sim(unit.task, config), config, unit.seed, unit.algo, params)
-    lines = [record_line(unit.task, unit.algo, unit.seed, rec.iteration,
-                         _normalised(rec.metrics), rec.timing, unit.config)
-             for rec in run.iterations()]
-    ck = _checkpoint_bytes(run, unit)
-    return UnitResult(unit, tuple(lines), ck, time.perf_counter() - t0,
-                      f"{socket.gethostname()}:{os.getpid()}", time.process_time() - c0)
+    sim = _sim(unit.task, json.dumps(cfg.to_dict(config), sort_keys=True))
+    if unit.vouched:
+        memory.vouch(config, sim, unit.algo)
+    run = Run(sim, config, unit.seed, unit.algo, params)
+    records = []
+    for rec in run.iterations():
+        r = make_record(unit.task, unit.algo, unit.seed, rec.iteration, rec.metrics,
+                        rec.timing, unit.config)
+        records.append(r)
+        if rec.iteration < config.iterations:
+            send(r)
+    net = run.algorithm.checkpoint()
+    ck = None if net is None else checkpoints.net_bytes(
+        net, unit.config, checkpoints.run_identity(unit.task, unit.algo, unit.seed, unit.config))
+    return UnitResult(unit, tuple(r.text for r in records), ck, time.perf_counter() - t0,
+                      f"{socket.gethostname()}:{os.getpid()}", time.process_time() - c0,
+                      tuple(records))

@@ -6,7 +6,12 @@
         out.clean_temps()             # what a killed write left behind
         ...
 
-manifest.json (written once, before anything else, to a temporary name and renamed):
+The same class holds a reproduction's directory (refdop.reproduce.store): the lock, the
+temporary files, the checks of the files it will write, and the manifest's frame
+(`read_manifest`, `write_manifest`) are this module's, for both.
+
+manifest.json of a sweep (written once, before anything else, to a temporary name and
+renamed):
 
     format          "refdop-sweep"
     format_version  1
@@ -14,37 +19,47 @@ manifest.json (written once, before anything else, to a temporary name and renam
     config          refdop.config.to_dict(config), every key
     sim             the simulator's options (`sim_options`): class, noise, shapes, ...
     version         refdop.__version__
-    digest          sha256 of the JSON of the five keys above (sorted keys, compact)
+    digest          sha256 of the JSON of the four keys above (sorted keys, compact)
+
+Read back, a manifest is checked in this order: a regular file of at most MANIFEST_BYTES,
+JSON within refdop.storage.jsonio's bounds, its format and format_version, its digest,
+and last its fields (refdop.storage.schema.sweep_identity), each failure one line.
 
 A sweep may add algorithms and seeds to its directory, but another task, config,
 simulator or refdop version is refused with one line naming the first difference,
 so that checkpoints and figures never overwrite another sweep's. (A manifest with
 nothing else beside it, left by a sweep refused before its first result, e.g. for
-its memory, is replaced.) A directory
-without a manifest is adopted only when nothing but a results.jsonl of the same
-sweep is in it (refdop.storage.results checks every line).
+its memory, is replaced.) A directory without a manifest is adopted only when nothing
+but a results.jsonl of the same sweep is in it (refdop.storage.results checks every line).
 
-Every OSError of a write becomes one RefdopError line that names the file and the
-fault (`io_error`): a full disk, a directory where a file should be, a read-only
-file. Writes that must not be torn by Ctrl-C or SIGTERM run inside
-`deferred_signals()`, which holds the two signals until the write is done.
+No file of the directory is followed if it is a symbolic link, and none is written
+unless it is a regular file (refdop.storage.files): `check_files` refuses, before any
+work, a link, a directory or a device where a file will go.
 """
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import json
 import os
 import re
-import signal
-import threading
-from contextlib import contextmanager
+from collections.abc import Callable
 
 from refdop import __version__
 from refdop.errors import RefdopError
+from refdop.storage import jsonio, schema
+from refdop.storage.files import (  # noqa: F401 (re-exported: the one writer of refdop's files)
+    check_target,
+    deferred_signals,
+    io_error,
+    lock,
+    make_dirs,
+    read_bytes,
+    write_atomic,
+)
 
 MANIFEST = "manifest.json"
+MANIFEST_BYTES = 16 * 2**20
 FORMAT = "refdop-sweep"
 FORMAT_VERSION = 1
 IDENTITY = ("task", "config", "sim", "version")
@@ -53,79 +68,11 @@ SWEEP_FILES = re.compile(r"^(figure\.png|qnet-seed\d+\.npz(\.sha256)?)$")
 #: temporary names of atomic writes: <name>.tmp<pid>
 TEMP = re.compile(r"^.+\.tmp\d+$")
 
-_ADVICE = {
-    errno.ENOSPC: "the disk is full; free some space and run the same command to resume",
-    errno.EDQUOT: "the disk quota is exceeded; free some space and run the same command to resume",
-    errno.EISDIR: "it is a directory; move it away or choose another --out",
-    errno.ENOTDIR: "a file stands where a directory should be; choose another --out",
-    errno.EACCES: "it is not writable; make it writable or choose another --out",
-    errno.EPERM: "it is not writable; make it writable or choose another --out",
-    errno.EROFS: "the file system is read-only; choose another --out",
-}
 
-
-def io_error(path: str, exc: OSError, verb: str = "write") -> RefdopError:
-    """One line for an OSError on `path`: the fault and what to do about it."""
-    what = exc.strerror or type(exc).__name__
-    advice = _ADVICE.get(exc.errno, "check the file and run the same command to resume")
-    return RefdopError(f"{path}: cannot {verb} ({what}); {advice}")
-
-
-def digest_of(content: dict) -> str:
+def digest_of(content) -> str:
     """sha256 (hex) of content's JSON: sorted keys, no spaces, no NaN (a canonical text)."""
     text = json.dumps(content, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-@contextmanager
-def deferred_signals():
-    """Hold SIGINT and SIGTERM until the block ends, then let the first one act, so that
-    a write is never torn by them. The handlers are swapped rather than the signals
-    masked: a mask holds a signal for one thread only, and the kernel may hand it to
-    another (tqdm's monitor, a BLAS thread). Only on the main thread; elsewhere a no-op."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-
-    def hold(signum, frame):
-        caught.append(signum)
-
-    old = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
-        if caught:
-            handler = old[caught[0]]
-            if callable(handler):  # e.g. KeyboardInterrupt, or the CLI's SIGTERM handler
-                handler(caught[0], None)
-            elif handler != signal.SIG_IGN:
-                signal.raise_signal(caught[0])
-
-
-def write_atomic(path: str, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file, fsync'd and renamed: `path` holds
-    the old bytes or the new ones, never a part. One RefdopError line on an OSError."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with deferred_signals():
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except OSError as exc:
-            _remove_quietly(tmp)
-            raise io_error(path, exc) from None
-
-
-def _remove_quietly(path: str) -> None:
-    try:
-        os.remove(path)
-    except OSError:
-        pass
 
 
 def _option(v):
@@ -169,12 +116,12 @@ def first_difference(stored: dict, current: dict) -> str | None:
     """The first key whose value differs, as 'key: stored vs current', or None."""
     for k in sorted(set(stored) | set(current)):
         if stored.get(k) != current.get(k):
-            return f"{k}: {stored.get(k)!r} vs {current.get(k)!r}"
+            return f"{k}: {schema.short(stored.get(k))} vs {schema.short(current.get(k))}"
     return None
 
 
 class OutDir:
-    """The output directory of one sweep (see the module docstring)."""
+    """The output directory of one sweep or reproduction (see the module docstring)."""
 
     def __init__(self, path: str):
         self.path = path
@@ -182,59 +129,64 @@ class OutDir:
     def file(self, name: str) -> str:
         return os.path.join(self.path, name)
 
-    # --- one sweep at a time --------------------------------------------------------------
-    @contextmanager
+    # --- one writer at a time -------------------------------------------------------------
     def lock(self):
-        """Hold an exclusive lock on <out>/.lock (POSIX): two sweeps must not share a directory."""
-        try:
-            import fcntl
-        except ImportError:  # no advisory locks on this platform: go ahead unlocked
-            yield
-            return
-        path = self.file(".lock")
-        try:
-            fh = open(path, "w", encoding="utf-8")  # noqa: SIM115 (held for the whole block)
-        except OSError as exc:
-            raise io_error(path, exc, "open") from None
-        with fh:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                raise RefdopError(f"another refdop run is writing to {self.path!r}; "
-                                  "wait for it or choose another --out") from None
-            yield
+        """An exclusive lock on <out>/.lock: two sweeps must not share a directory."""
+        return lock(self.file(".lock"), f"another refdop run is writing to {self.path!r}; "
+                                        "wait for it or choose another --out")
 
-    # --- identity -------------------------------------------------------------------------
-    def read_manifest(self) -> dict | None:
-        """The stored identity, checked against its digest; None when there is none."""
+    def make(self, *subdirs: str) -> None:
+        """Make the directory (it may be a link to one) and its subdirectories (not links)."""
+        make_dirs(self.path, follow=True)
+        for sub in subdirs:
+            make_dirs(self.file(sub))
+
+    # --- the manifest's frame ---------------------------------------------------------------
+    def read_manifest(self, fmt: str = FORMAT, version: int = FORMAT_VERSION,
+                      digested: tuple[str, ...] = IDENTITY,
+                      check: Callable[[dict, str], object] | None = None) -> dict | None:
+        """The stored manifest (every key), checked (the module docstring); None when
+        there is none. `digested`: the keys its digest covers; `check(m, path)`: the
+        fields' schema, run after the digest matched."""
         path = self.file(MANIFEST)
-        if not os.path.lexists(path):
+        data = read_bytes(path, MANIFEST_BYTES, "manifest")
+        if data is None:
             return None
         try:
-            with open(path, encoding="utf-8") as fh:
-                m = json.load(fh)
-        except OSError as exc:
-            raise io_error(path, exc, "read") from None
-        except (ValueError, UnicodeDecodeError):
+            m = jsonio.loads(jsonio.decode(data, path), path)
+        except jsonio.NotJSON:
             raise RefdopError(f"{path}: not a refdop manifest (not JSON); move the directory "
                               "away or choose another --out") from None
-        if not isinstance(m, dict) or m.get("format") != FORMAT:
-            raise RefdopError(f"{path}: not a refdop manifest (no format {FORMAT!r}); "
+        if not isinstance(m, dict) or m.get("format") != fmt:
+            raise RefdopError(f"{path}: not a {fmt} manifest (no format {fmt!r}); "
                               "choose another --out")
-        if m.get("format_version") != FORMAT_VERSION:
-            raise RefdopError(f"{path}: unknown format_version {m.get('format_version')!r}; "
-                              f"this refdop reads {FORMAT_VERSION}")
-        if any(k not in m for k in IDENTITY) or \
-                m.get("digest") != digest_of({k: m[k] for k in IDENTITY}):
+        if not schema.is_int(m.get("format_version")) or m["format_version"] != version:
+            raise RefdopError(f"{path}: format_version {schema.short(m.get('format_version'))}"
+                              f" is not the one this refdop reads ({version}); choose another "
+                              "--out")
+        missing = [k for k in (*digested, "digest") if k not in m]
+        if missing:
+            raise RefdopError(f"{path}: field {missing[0]} is missing; restore it or choose "
+                              "another --out")
+        schema.only(m, (*digested, "format", "format_version", "digest"), path, "the manifest")
+        if m["digest"] != digest_of({k: m[k] for k in digested}):
             raise RefdopError(f"{path}: does not match its digest (edited or damaged); "
                               "restore it or choose another --out")
-        return {k: m[k] for k in IDENTITY}
+        if check is not None:
+            check(m, path)
+        return m
 
-    def write_manifest(self, ident: dict) -> None:
-        m = {"format": FORMAT, "format_version": FORMAT_VERSION, **ident,
-             "digest": digest_of(ident)}
-        write_atomic(self.file(MANIFEST), (json.dumps(m, sort_keys=True, indent=1) + "\n")
-                     .encode("utf-8"))
+    def write_manifest(self, body: dict, fmt: str = FORMAT, version: int = FORMAT_VERSION,
+                       digested: tuple[str, ...] = IDENTITY) -> None:
+        m = {"format": fmt, "format_version": version, **body,
+             "digest": digest_of({k: body[k] for k in digested})}
+        write_atomic(self.file(MANIFEST), (jsonio.dumps(m, indent=1) + "\n").encode("utf-8"))
+
+    # --- a sweep's identity -----------------------------------------------------------------
+    def read_identity(self) -> dict | None:
+        """The stored identity of a sweep, or None when there is none."""
+        m = self.read_manifest(check=lambda m, path: schema.sweep_identity(m, path))
+        return None if m is None else {k: m[k] for k in IDENTITY}
 
     def refuse_other(self, stored: dict, ident: dict) -> None:
         """One line naming the first difference between the stored identity and this one."""
@@ -243,8 +195,8 @@ class OutDir:
             raise RefdopError(f"{where} holds a {stored['task']} sweep, and this is "
                               f"{ident['task']}; choose another --out")
         if stored["version"] != ident["version"]:
-            raise RefdopError(f"{where} was written by refdop {stored['version']}, this is "
-                              f"{ident['version']}; choose another --out")
+            raise RefdopError(f"{where} was written by refdop {stored['version'][:60]}"
+                              f", this is {ident['version']}; choose another --out")
         diff = first_difference(stored["config"], ident["config"])
         if diff:
             raise RefdopError(f"{where} holds a sweep made with another config ({diff}); "
@@ -261,7 +213,7 @@ class OutDir:
         raising on any mismatch) decides whether the directory's results are this sweep's;
         any other sweep file refuses it. Returns True when the manifest was written now.
         """
-        stored = self.read_manifest()
+        stored = self.read_identity()
         if stored == ident:
             return False
         if stored is not None and self._holds_work():
@@ -269,7 +221,7 @@ class OutDir:
         if stored is not None:  # a sweep that stopped before its first result: replace it
             self.write_manifest(ident)
             return True
-        foreign = sorted(n for n in self._names() if SWEEP_FILES.match(n))
+        foreign = sorted(n for n in self.names() if SWEEP_FILES.match(n))
         if foreign:
             raise RefdopError(f"--out {self.path!r} holds {foreign[0]} but no {MANIFEST}: "
                               "files of another sweep; choose another --out")
@@ -285,32 +237,35 @@ class OutDir:
         if os.path.lexists(results) and (not os.path.isfile(results)
                                          or os.path.getsize(results) > 0):
             return True
-        return any(SWEEP_FILES.match(n) for n in self._names())
+        return any(SWEEP_FILES.match(n) for n in self.names())
 
     # --- housekeeping ---------------------------------------------------------------------
-    def _names(self) -> list[str]:
+    def names(self, sub: str = "") -> list[str]:
+        folder = self.file(sub) if sub else self.path
         try:
-            return os.listdir(self.path)
+            return os.listdir(folder)
+        except FileNotFoundError:
+            return []
         except OSError as exc:
-            raise io_error(self.path, exc, "list") from None
+            raise io_error(folder, exc, "list") from None
 
-    def clean_temps(self) -> list[str]:
-        """Remove what killed atomic writes left (<name>.tmp<pid>); called under the lock,
-        so no live sweep is writing them. Returns the names removed."""
+    def clean_temps(self, *subdirs: str) -> list[str]:
+        """Remove what killed atomic writes left (<name>.tmp<pid>) here and in `subdirs`;
+        called under the lock, so no live writer owns them. Returns the names removed."""
         gone = []
-        for name in self._names():
-            if TEMP.match(name) and os.path.isfile(self.file(name)):
-                try:
-                    os.remove(self.file(name))
-                    gone.append(name)
-                except OSError as exc:
-                    raise io_error(self.file(name), exc, "remove") from None
+        for sub in ("", *subdirs):
+            for name in self.names(sub):
+                path = os.path.join(self.file(sub) if sub else self.path, name)
+                if TEMP.match(name) and os.path.isfile(path) and not os.path.islink(path):
+                    try:
+                        os.remove(path)
+                        gone.append(os.path.join(sub, name) if sub else name)
+                    except OSError as exc:
+                        raise io_error(path, exc, "remove") from None
         return sorted(gone)
 
     def check_files(self, names) -> None:
-        """Refuse, before any work, a directory (or other non-file) where a file will go."""
+        """Refuse, before any work, anything but a regular file (a link, a directory, a
+        device) where one of these files will be written or locked."""
         for name in names:
-            path = self.file(name)
-            if os.path.lexists(path) and not os.path.isfile(path):
-                raise io_error(path, IsADirectoryError(errno.EISDIR, "Is a directory")
-                               if os.path.isdir(path) else OSError(errno.EINVAL, "not a file"))
+            check_target(self.file(name), "write" if name != ".lock" else "lock")
