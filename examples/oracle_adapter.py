@@ -1,7 +1,7 @@
 """An independent implementation checked against refdop's oracle: a template to copy.
 
 It re-derives from the paper and docs/spec/ (never importing refdop) Eq. 2, Eq. 3, the
-epsilon-greedy roll-out policy, the TD target of Eq. 1, Adam, nav's and fetch's steps,
+TD target of Eq. 1, Adam, nav's and fetch's steps,
 nav's images, the Q-network's forward pass and gradients, and one UPDATE pass. It
 reads the vectors' inputs, writes its outputs as an oracle results directory, and
 leaves the judging to the checker:
@@ -25,7 +25,7 @@ import sys
 
 import numpy as np
 
-CASES = "sim.nav.*,sim.fetch.[!v]*,obs.nav*,policy,td,adam,eq2,eq3,nn,update"  # for --select
+CASES = "sim.nav.*,sim.fetch.[!v]*,obs.nav*,td,adam,eq2,eq3,nn,update"  # for --select
 SCHEMA_VERSION = 2  # the oracle schema this adapter was written against
 
 
@@ -73,11 +73,6 @@ def select(values, eta, cand, C, u, mean):
     top = max(value_term(values, eta, a, mean) for a in tied)
     tied = [a for a in tied if value_term(values, eta, a, mean) == top]
     return tied[min(int(u * len(tied)), len(tied) - 1)]
-
-
-def eps_greedy(greedy, u, random_action, eps):
-    """The roll-out policy: the random action when u < eps, else the greedy one."""
-    return random_action if u < eps else greedy
 
 
 # --- Eq. 1's target, and Adam (Kingma & Ba 2015, Algorithm 1) ----------------------------------
@@ -270,11 +265,6 @@ def solve_eq3(x, p):
     return {"scores": np.array(sc).reshape(x["values"].shape), "action": np.array(act)}
 
 
-def solve_policy(x, p):
-    return {"action": np.array([eps_greedy(g, u, r, p["eps"]) for g, u, r in zip(
-        x["greedy"].tolist(), x["u"].tolist(), x["random_action"].tolist(), strict=True)])}
-
-
 def solve_td(x, p):
     return {"y": np.array([td_target(r, t, q, p["gamma"], p["terminal"]) for r, t, q in zip(
         x["rewards"].tolist(), x["terminals"].tolist(), x["next_q"].tolist(), strict=True)])}
@@ -344,7 +334,7 @@ def solve_update(x, p):
             **{f"theta.{k}": w[k] for k in PARAMS}}
 
 
-SOLVERS = {"eq2": solve_eq2, "eq3": solve_eq3, "eps_greedy": solve_policy, "td_targets": solve_td,
+SOLVERS = {"eq2": solve_eq2, "eq3": solve_eq3, "td_targets": solve_td,
            "adam": solve_adam, "sim_step": solve_step, "sim_observe": solve_observe,
            "qnet_forward": solve_forward, "qnet_grads": solve_grads, "q_update": solve_update}
 

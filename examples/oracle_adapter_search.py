@@ -1,8 +1,9 @@
 """The search stage of the reference adapter: UCT_DOP from docs/spec/search.md, in NumPy.
 
 examples/oracle_adapter.py re-derives every other stage; this file re-derives the
-search cases (`search.*`) from the specification alone: nav's step, Eq. 2 and 3, the
-tree, the roll-outs, the backup, the missing-row protocol. It never imports refdop.
+search cases (`search.*`) from the specification alone: nav's step (and fetch's, given
+its pose table), Eq. 2 and 3, the tree, the roll-outs, the backup, the missing-row
+protocol. It never imports refdop.
 
     refdop-oracle export vectors
     python examples/oracle_adapter_search.py vectors --out results
@@ -22,7 +23,6 @@ import numpy as np
 
 CASES = "search.*"  # for --select
 SCHEMA_VERSION = 2
-A = 125  # nav's joint actions
 TREE = ("node_key", "node_visits", "node_value_sum", "node_terminations", "node_depth",
         "node_terminal", "node_state", "child", "eta", "edge_value_sum", "edge_reward", "q",
         "candidate")
@@ -47,7 +47,7 @@ def nav_move(cell, m):
 def nav_step(s, a, u0, u1, noise):
     """(s', r, terminal): the noise, the moves, the collision rounds, r = 1 - D / 18."""
     if u0 < noise:
-        a = min(int(u1 * A), A - 1)
+        a = min(int(u1 * 125), 124)
     p = list(s[:3])
     d = [nav_move(p[j], (a // 5 ** j) % 5) for j in range(3)]
     while True:
@@ -58,6 +58,53 @@ def nav_step(s, a, u0, u1, noise):
         d = [p[i] if i in back else d[i] for i in range(3)]
     dist = sum(abs(x // 4 - g // 4) + abs(x % 4 - g % 4) for x, g in zip(d, s[3:], strict=True))
     return d + list(s[3:]), 1.0 - dist / 18.0, dist == 0
+
+
+# --- fetch (docs/spec/fetch.md): the step reads the case's pose table ---------------------------
+F_AXIS, F_DELTA = (2, 2, 0, 0, 1, 1, 3, 3, 4, 4), (1, -1, 1, -1, -1, 1, 1, -1, 1, -1)
+F_DIMS, F_ORIGIN, F_STEP, F_ANGLE = (15, 13, 12, 9, 9), (0.20, -0.30, 0.05), 0.05, math.radians(15)
+
+
+def fetch_key(s):
+    return (((s[0] * 13 + s[1]) * 12 + s[2]) * 9 + s[3]) * 9 + s[4]
+
+
+def fetch_outcome(n, p):
+    """(r, terminal) of pose n, in fetch.md's order."""
+    (tx, ty, tz), (px, py, _, h) = p["target"], p["plant"]
+    dt2 = do2 = 0.0
+    for i, (t, c) in enumerate(((tx, px), (ty, py), (tz, h / 2))):
+        q = F_ORIGIN[i] + F_STEP * n[i]
+        dt2 += (q - t) ** 2
+        do2 += (q - c) ** 2
+    dt, phi, psi = math.sqrt(dt2), abs(n[3] - 4) * F_ANGLE, abs(n[4] - 4) * F_ANGLE
+    r = (0.55 * (1 / (1 + dt / 0.1)) + 0.15 * min(1.0, math.sqrt(do2) / 0.4)
+         + 0.15 * (1 / (1 + phi / F_ANGLE)) + 0.15 * (1 / (1 + psi / F_ANGLE)))
+    return r, dt <= 0.025 and phi <= 0.5 * F_ANGLE and psi <= 0.5 * F_ANGLE
+
+
+def fetch_step(s, a, u0, u1, p, valid):
+    if u0 < p["noise"]:
+        a = min(int(u1 * 10), 9)
+    n, j = list(s), F_AXIS[a]
+    if 0 <= s[j] + F_DELTA[a] < F_DIMS[j]:
+        n[j] = s[j] + F_DELTA[a]
+        if not valid[n[0], n[1], n[2], n[3]]:
+            n[j] = s[j]
+    return (n, *fetch_outcome(n, p))
+
+
+class Task:
+    """The simulator of a case: A actions, states of d integers, key, step, terminal."""
+
+    def __init__(self, p, x):
+        if p["task"] == "fetch":
+            self.A, self.d, self.key = 10, 5, fetch_key
+            self.step = lambda s, a, u0, u1: fetch_step(s, a, u0, u1, p, x["valid"])
+            self.terminal = lambda s: fetch_outcome(s, p)[1]
+        else:
+            self.A, self.d, self.key, self.terminal = 125, 6, nav_key, nav_terminal
+            self.step = lambda s, a, u0, u1: nav_step(s, a, u0, u1, p["noise"])
 
 
 # --- Eq. 2 and Eq. 3 (docs/spec/selection.md) -------------------------------------------------
@@ -100,11 +147,11 @@ def select(sc, values, eta, mean, u):
 class Tree:
     """Nodes by key, in creation order (docs/spec/search.md, "The tree")."""
 
-    def __init__(self):
-        self.index, self.n = {}, {f: [] for f in TREE}
+    def __init__(self, task):
+        self.task, self.index, self.n = task, {}, {f: [] for f in TREE}
 
     def node(self, s, depth, terminal):
-        key = nav_key(s)
+        A, key = self.task.A, self.task.key(s)
         if key not in self.index:
             self.index[key] = len(self.index)
             for f, v in (("node_key", key), ("node_visits", 0), ("node_value_sum", 0.0),
@@ -126,12 +173,13 @@ class Tree:
     def arrays(self):
         dtypes = {"child": np.int32, "node_depth": np.int32, "node_terminal": bool,
                   "node_value_sum": np.float64}
-        out = {}
+        out, A = {}, self.task.A
         for f in TREE:
             rows = self.n[f]
             a = np.array(rows, dtypes.get(f)) if rows else np.empty(
                 (0, *((A,) if f in ("child", "eta", "edge_value_sum", "edge_reward", "q",
-                                    "candidate") else (6,) if f == "node_state" else ())))
+                                    "candidate") else (self.task.d,) if f == "node_state"
+                      else ())))
             out[f"tree.{f}"] = a.astype(dtypes.get(f, a.dtype))
         return out
 
@@ -171,15 +219,16 @@ class Table:
     row the table lacks has gone where refdop's did not: it reads zeros there (and the
     check shows where the outputs part)."""
 
-    def __init__(self, x, name):
+    def __init__(self, x, name, task):
+        self.task = task
         self.rows = {int(k): x[f"{name}.values"][i] for i, k in enumerate(x[f"{name}.keys"])}
         self.present = {int(k) for k, p in zip(x[f"{name}.keys"], x[f"{name}.preloaded"],
                                                 strict=True) if p}
 
     def lookup(self, s, table, misses):
-        key = nav_key(s)
+        key = self.task.key(s)
         if key in self.present:
-            return self.rows.get(key, np.zeros(A))
+            return self.rows.get(key, np.zeros(self.task.A))
         misses.append((key, table))
         return None
 
@@ -194,22 +243,23 @@ class Table:
 # --- the search -----------------------------------------------------------------------------------
 class Search:
     def __init__(self, p, x):
-        self.p, self.x = p, x
-        self.q = Table(x, "q") if "q.keys" in x else None
-        self.qr = Table(x, "qr") if "qr.keys" in x else self.q
+        self.p, self.x, self.task = p, x, Task(p, x)
+        self.A, self.key = self.task.A, self.task.key
+        self.q = Table(x, "q", self.task) if "q.keys" in x else None
+        self.qr = Table(x, "qr", self.task) if "qr.keys" in x else self.q
         self.policy = PolicyTree(x) if "policy.keys" in x else None
-        self.tree, self.log = Tree(), []
+        self.tree, self.log = Tree(self.task), []
         self.executed, self.rollouts = [], []
 
     def V(self, r):
         return r / (1.0 - self.p["gamma"]) if self.p["terminal"] == "absorbing" else 0.0
 
     def step(self, s, a, u0, u1):
-        return nav_step(s, a, u0, u1, self.p["noise"])
+        return self.task.step(s, a, u0, u1)
 
     def plan(self, s, n, u, misses):
         """Steps (a)-(d): read only."""
-        p, t = self.p, self.tree.n
+        p, t, A = self.p, self.tree.n, self.A
         v = np.zeros(A)
         if p["rule"] == "admissible":
             row = self.q.lookup(s, 0, misses)
@@ -231,7 +281,7 @@ class Search:
         return dict(v=v, mask=mask, scores=sc, a=a, s2=s2, r=r, t=term, G=G, ro=ro)
 
     def rollout(self, x, u, m, ro, misses):
-        p, g, c = self.p, 0.0, 1.0
+        p, g, c, A = self.p, 0.0, 1.0, self.A
         policy = self.policy if self.policy is not None else self.tree
         for j in range(p["rollout_cap"]):
             b = 5 + 2 * A + 5 * (m * p["rollout_cap"] + j)
@@ -242,7 +292,7 @@ class Search:
                 row = self.qr.lookup(x, 1, misses)
                 a = int(np.argmax(row)) if row is not None else 0
             elif p["rollout"] == "tree":
-                a = policy.greedy(nav_key(x))
+                a = policy.greedy(self.key(x))
             if a is None:
                 a = min(int(u[b + 2] * A), A - 1)
             x2, r, t = self.step(x, a, u[b + 3], u[b + 4])
@@ -299,8 +349,8 @@ class Search:
         """One call (decision) from root; returns (action, explored, calls, trace, misses)."""
         p, tr = self.p, self.tree
         D, H = p["descents"], p["H"]
-        trace = (np.full((D, H, A), np.nan), np.full((D, H, p["M"]), np.nan))
-        n0, calls, missed = tr.node(root, 0, nav_terminal(root)), 0, []
+        trace = (np.full((D, H, self.A), np.nan), np.full((D, H, p["M"]), np.nan))
+        n0, calls, missed = tr.node(root, 0, self.task.terminal(root)), 0, []
         for d in range(D if not tr.n["node_terminal"][n0] else 0):
             s, n, path = list(root), n0, []
             for h in range(1, H + 1):
@@ -335,7 +385,7 @@ def solve_search(x, p):
         s.counts = [0, 0, 0]
         if p["mode"] == "planner":
             while True:  # speculation: again from an empty tree until nothing is missed
-                s.tree = Tree()
+                s.tree = Tree(s.task)
                 action, explored, calls, _, missed = s.call(root, U[k], k, True)
                 if not missed:
                     break
@@ -359,7 +409,7 @@ def solve_search(x, p):
                                  (np.int64, np.int64, np.float64, np.int64, bool, np.int64),
                                  strict=True):
             res[f"{name}.{f}"] = np.array(col, dtype).reshape(
-                (-1, 6) if f.endswith("states") else (-1,))
+                (-1, s.task.d) if f.endswith("states") else (-1,))
     if any(not x[f"{t}.preloaded"].all() for t in ("q", "qr") if f"{t}.keys" in x):
         res["fills.keys"] = np.array([k for _, b in s.log for k in b], np.int64)
         res["fills.table"] = np.array([t for t, b in s.log for _ in b], np.int64)

@@ -3,19 +3,23 @@
 A mutant is one exact source replacement in an adapter (the original snippet must occur
 exactly once, so a mutant can never silently become the original), and the oracle case
 whose failure names the bug. A mutant of a `search.*` case is planted in
-examples/oracle_adapter_search.py, every other one in examples/oracle_adapter.py.
-tests/test_oracle_mutants.py runs them.
+examples/oracle_adapter_search.py, one of `PLANTED_IN` in the module it names (a module of
+examples/oracle_from_spec.py, for stages the example adapter lacks), every other one in
+examples/oracle_adapter.py. tests/test_oracle_mutants.py runs them.
 """
 
 from __future__ import annotations
 
 import pathlib
+import sys
 import types
 
 EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
 ADAPTER = EXAMPLES / "oracle_adapter.py"
 SEARCH_ADAPTER = EXAMPLES / "oracle_adapter_search.py"
-ADAPTERS = (ADAPTER, SEARCH_ADAPTER)
+FROM_SPEC = EXAMPLES / "oracle_from_spec.py"  # the outside implementation, and its modules:
+FROM_SPEC_MODULES = tuple(sorted(EXAMPLES.glob("oracle_from_spec_*.py")))
+ADAPTERS = (ADAPTER, SEARCH_ADAPTER, FROM_SPEC)
 
 #: name -> (original snippet, planted bug, the case that must fail)
 MUTANTS = {
@@ -48,10 +52,7 @@ MUTANTS = {
     "eq2_extra_at_equality": ('if mode == "probability" and u_extra < eps:',
                               'if mode == "probability" and u_extra <= eps:',
                               "eq2.probability.no_extra"),
-    # the roll-out policy, the TD target, Adam
-    "eps_greedy_at_equality": ("return random_action if u < eps else greedy",
-                               "return random_action if u <= eps else greedy",
-                               "policy.eps_greedy"),
+    # the TD target, Adam
     "td_terminal_not_absorbing": (
         'return r / (1.0 - gamma) if mode == "absorbing" else r', "return r", "td.absorbing"),
     "td_mask_bootstraps": ("    if terminal:\n", '    if terminal and mode == "absorbing":\n',
@@ -113,6 +114,14 @@ MUTANTS = {
     "update_new_rows_first": ('np.concatenate([x[f"before.{f}"], x[f"new.{f}"]])',
                               'np.concatenate([x[f"new.{f}"], x[f"before.{f}"]])',
                               "update.mask"),
+    "update_clip_ignored": ("adam_run(w, batches(), p)",
+                            'adam_run(w, batches(), {**p, "grad_clip": 0.0})', "update.clip"),
+    # handover (examples/oracle_from_spec_sims.py: PLANTED_IN)
+    "handover_open_hand_releases": (
+        "        i, v = HO_SET_ACTIONS[a]\n        s[i] = v\n",
+        "        i, v = HO_SET_ACTIONS[a]\n        s[i] = v\n"
+        "        if v == 1 and s[HOLDER] == (1 if i == ROPEN else 2):\n"
+        "            s[HOLDER] = 0\n", "sim.handover.held"),
     # the search (examples/oracle_adapter_search.py)
     "search_eq2_uniforms_swapped": (
         'admissible(v, p["lam"], p["eps_A"], p["eps_mode"], u[0], u[1])',
@@ -177,27 +186,45 @@ MUTANTS = {
     "search_calls_without_expansions": ("                calls += 1\n", "", "search.vanilla_uct"),
     "search_tree_cleared_between_calls": (
         "            action, explored, calls, trace, _ = s.call(root, U[k], k, False)\n",
-        "            s.tree = Tree()\n"
+        "            s.tree = Tree(s.task)\n"
         "            action, explored, calls, trace, _ = s.call(root, U[k], k, False)\n",
         "search.persistent"),
-    "search_rollout_reads_q": ('self.qr = Table(x, "qr") if "qr.keys" in x else self.q',
+    "search_rollout_reads_q": ('self.qr = Table(x, "qr", self.task) if "qr.keys" in x else self.q',
                                "self.qr = self.q", "search.qr_table"),
+    "search_fill_shared_as_own_table": (
+        'self.qr = Table(x, "qr", self.task) if "qr.keys" in x else self.q',
+        'self.qr = Table(x, "qr" if "qr.keys" in x else "q", self.task)', "search.fill_shared"),
     "search_fill_sorted_by_key": (
         "batch = [k for i, k in enumerate(keys) if k not in keys[:i] and k not in self.present]",
         "batch = sorted({k for k in keys if k not in self.present})", "search.fill_rows"),
     "search_tree_rollout_unknown_action_zero": (
-        "                a = policy.greedy(nav_key(x))\n",
-        "                a = policy.greedy(nav_key(x))\n"
+        "                a = policy.greedy(self.key(x))\n",
+        "                a = policy.greedy(self.key(x))\n"
         "                a = 0 if a is None else a\n",
         "search.tree_rollout"),
-    "search_planner_tree_kept": ("                s.tree = Tree()\n", "", "search.planner.dop"),
+    "search_planner_tree_kept": ("                s.tree = Tree(s.task)\n", "",
+                                 "search.planner.dop"),
     "search_root_action_by_mean": ('    if mode == "mean":\n', "    if True:\n",
                                    "search.planner.uct"),
+    "search_planner_terminal_action_drawn": (
+        '        for f, v in (("action", action), ("explored", explored), ("calls", calls)):\n',
+        '        if p["mode"] == "planner" and action < 0:  # the action a planner executes\n'
+        "            action = min(int(U[k][0, 0, 0] * s.A), s.A - 1)\n"
+        '        for f, v in (("action", action), ("explored", explored), ("calls", calls)):\n',
+        "search.planner.terminal"),
+    "search_terminal_value_of_reward_one": (
+        'return r / (1.0 - self.p["gamma"]) if self.p["terminal"] == "absorbing" else 0.0',
+        'return 1.0 / (1.0 - self.p["gamma"]) if self.p["terminal"] == "absorbing" else 0.0',
+        "search.fetch_terminal"),
 }
+#: mutants planted in a module of the outside implementation (examples/oracle_from_spec*.py)
+PLANTED_IN = {"handover_open_hand_releases": EXAMPLES / "oracle_from_spec_sims.py"}
 
 
 def adapter_of(name: str | None) -> pathlib.Path:
-    """The adapter mutant `name` is planted in (None: the main adapter)."""
+    """The file mutant `name` is planted in (None: the main adapter)."""
+    if name in PLANTED_IN:
+        return PLANTED_IN[name]
     return SEARCH_ADAPTER if name is not None and MUTANTS[name][2].startswith("search.") \
         else ADAPTER
 
@@ -217,12 +244,36 @@ def mutant_source(name: str) -> str:
     return text.replace(old, new)
 
 
+def _module(path: pathlib.Path, text: str, name: str) -> types.ModuleType:
+    mod = types.ModuleType(name)
+    mod.__file__ = str(path)
+    exec(compile(text, f"{path}[{name}]", "exec"), mod.__dict__)
+    return mod
+
+
 def load(name: str | None = None, adapter: pathlib.Path | None = None) -> types.ModuleType:
     """An adapter as a module: the original (name None; `adapter`, default the main one)
-    or mutant `name` planted in its adapter."""
+    or mutant `name` planted in its adapter. A mutant of one of oracle_from_spec.py's
+    modules comes as oracle_from_spec.py whose `main` runs with the mutated module in
+    place of the original (oracle_from_spec.py imports its modules by name)."""
     path = adapter or adapter_of(name)
     text = source(adapter=path) if name is None else mutant_source(name)
-    mod = types.ModuleType(f"{path.stem}_{name or 'original'}")
-    mod.__file__ = str(path)
-    exec(compile(text, f"{path}[{name or 'original'}]", "exec"), mod.__dict__)
-    return mod
+    if path not in FROM_SPEC_MODULES:
+        return _module(path, text, f"{path.stem}_{name or 'original'}")
+    helper = _module(path, text, path.stem)
+    outer = load(adapter=FROM_SPEC)
+    run = outer.main
+
+    def main(argv=None):
+        saved = {k: sys.modules.pop(k) for k in list(sys.modules)
+                 if k.startswith("oracle_from_spec")}
+        sys.modules[path.stem] = helper
+        try:
+            return run(argv)
+        finally:
+            for k in [k for k in sys.modules if k.startswith("oracle_from_spec")]:
+                del sys.modules[k]
+            sys.modules.update(saved)
+
+    outer.main = main
+    return outer

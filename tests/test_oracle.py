@@ -48,6 +48,7 @@ def own_results(fresh, tmp_path_factory) -> pathlib.Path:
     return d
 
 
+@pytest.mark.benchmark
 def test_export_twice_is_byte_identical(fresh, tmp_path):
     export(tmp_path)
     assert _files(tmp_path) == _files(fresh)
@@ -142,6 +143,7 @@ def _perturbed(src: pathlib.Path, dst: pathlib.Path, case: str, field: str, fn) 
     (dst / suite.MANIFEST).write_text(json.dumps(m))
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("case, field, fn", [
     ("nn.forward.small64", "q", lambda a: a + np.where(np.arange(a.size).reshape(a.shape) == 1,
                                                       1e-6, 0.0)),
@@ -163,6 +165,7 @@ def test_a_value_within_its_tolerance_passes(fresh, own_results, tmp_path):
     assert all(r.status == "PASS" for r in check(fresh, tmp_path / "r", ["nn"]))
 
 
+@pytest.mark.benchmark
 def test_missing_case_and_select(fresh, own_results, tmp_path, capsys):
     shutil.copytree(own_results, tmp_path / "r")
     m = _manifest(tmp_path / "r")
@@ -275,6 +278,69 @@ def test_the_fetch_pose_table_is_far_from_its_thresholds():
     sim = sims.make("fetch")
     margin = np.abs(sim.ik_err - fetch_ik.IK_TOL) / fetch_ik.IK_TOL
     assert margin.min() > 0.1
+
+
+def test_fetch_image_coordinates_are_far_from_rounding_edges():
+    """docs/spec/fetch.md, "Images": at S = 32 every rounded arm coordinate of every valid
+    pose lies at least 5e-6 px from a half-integer, so the IK solver's last bits (~1e-14
+    rad where it converges) cannot move a pixel."""
+    sim = sims.make("fetch")
+    chain, plane, yaw, pitch, top = sim._pixel_tables(32, rounded=False)
+    ok = sim.ik_err <= 1e-3
+
+    def margin(v):
+        return float(np.abs(np.abs(v - np.floor(v)) - 0.5).min())
+
+    assert min(margin(chain[ok]), margin(top[ok]), margin(plane), margin(yaw),
+               margin(pitch)) > 5e-6
+    assert (sim.ik_err > 1e-3).sum() == 78  # the unreachable (ix, iz, ip) of fetch.md
+    states = _committed("obs.fetch").inputs["states"]
+    assert all(sim.valid[tuple(s[:4])] for s in states)  # images are defined for these only
+
+
+def _committed(name: str) -> suite.Case:
+    return suite.load_case(COMMITTED, next(e for e in _manifest(COMMITTED)["cases"]
+                                           if e["name"] == name))
+
+
+def test_a_held_ball_stays_held():
+    """sim.handover.held: both holders, the holding hand opened, arms and body moved."""
+    from sims import handover as H
+    held = _committed("sim.handover.held")
+    s, nxt = held.inputs["states"], held.outputs["next_states"]
+    assert set(s[:, H.HOLDER].tolist()) == {1, 2}
+    assert np.array_equal(s[:, H.HOLDER], nxt[:, H.HOLDER]) and held.outputs["terminals"].all()
+    opened = [H.R_OPEN if h == 1 else H.L_OPEN for h in s[:, H.HOLDER]]
+    rows = np.arange(len(s))
+    assert ((s[rows, opened] == 0) & (nxt[rows, opened] == 1)).sum() == 2  # opens, keeps it
+    moved = (s[:, [H.RH, H.LH, H.HEADING]] != nxt[:, [H.RH, H.LH, H.HEADING]]).any(1)
+    assert moved.sum() == 3
+
+
+def test_the_handover_images_show_what_the_spec_lists():
+    """obs.handover: tilted and not, heading 0 and 1, closed and open hands of both sides
+    (in view), the human cut at the near plane, a held ball."""
+    from sims import handover as H
+    from sims import handover_view as V
+    obs = _committed("obs.handover")
+    states, img = obs.inputs["states"], obs.outputs["obs_u8"]
+    sim = sims.make("handover")
+
+    def shows(k, colour):
+        return bool((img[k] == np.array(colour, np.uint8)[:, None, None]).all(0).any())
+
+    assert {0, 3, 4} <= set(states[:, H.TILT].tolist()) and states[:, H.HEADING].max() > 0
+    for side, opened in enumerate((H.R_OPEN, H.L_OPEN)):
+        for flag in (0, 1):
+            assert any(shows(k, V.HANDS[side]) and states[k, opened] == flag
+                       for k in range(len(states))), (side, flag)
+    cut = 0
+    for s in states:
+        w = sim.world(s)
+        fz = w["camera"][1][2]
+        feet = V.project(w["camera"], (*w["human"], 0.0), V.TAN_HALF, V.NEAR)[2]
+        cut += fz < -1e-9 and (feet - 0.1) / -fz < 1.5  # the polygon's top below 1.5 m
+    assert cut and states[:, H.HOLDER].any()
 
 
 def test_float32_network_tolerances_admit_a_float64_implementation():

@@ -27,6 +27,7 @@ def band_dirs(tmp_path_factory):
     return root
 
 
+@pytest.mark.benchmark
 def test_bands_record_mean_std_and_ci_per_iteration(band_dirs):
     doc = json.loads((band_dirs / "ref" / B.BANDS).read_text())
     assert doc["seeds"] == [0, 1, 2, 3, 4] and doc["config"]["iterations"] == 2

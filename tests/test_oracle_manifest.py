@@ -19,9 +19,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def small_suite(root: pathlib.Path) -> pathlib.Path:
-    """A suite of the td and policy cases (fast), written like `export` writes one."""
+    """A suite of the td cases and one eq2 case (fast), written like `export` writes one."""
     rng = np.random.default_rng(0)
-    cases = cases_nn.td_cases(rng) + cases_select.policy_cases(rng)
+    cases = cases_nn.td_cases(rng) + cases_select.eq2_cases(rng)[:1]
     for c in cases:
         c.outputs = solve(c)
     suite.write_vectors(root, cases, {"refdop_version": "test", "command": "test", "config": {

@@ -210,6 +210,25 @@ def test_the_cases_exercise_what_they_name(cases, solved):
         cases["planner.uct"].inputs
 
 
+def test_the_later_cases_exercise_what_they_name(cases, solved):
+    """fill_shared: no qr table, roll-out batches in q's table (labelled 0), and a qr table
+    of its own would fill otherwise; planner.terminal: -1; fetch_terminal: the terminal
+    step's V(s') = r / (1 - gamma) with r != 1 reaches the root's edge."""
+    c, out = cases["fill_shared"], _out(solved, "fill_shared")
+    assert "qr.keys" not in c.inputs and c.params["rollout"] == "q"
+    assert set(out["fills.table"].tolist()) == {0} and B._shared_table_matters(c)
+    assert _out(solved, "planner.terminal")["action"][-1] == -1
+    assert _out(solved, "planner.terminal")["action"][0] >= 0
+    c, out = cases["fetch_terminal"], _out(solved, "fetch_terminal")
+    assert c.params["task"] == "fetch" and out["tree.node_state"].shape[1] == 5
+    (e,) = np.flatnonzero(out["executed.terminals"])
+    r, a, g = out["executed.rewards"][e], out["executed.actions"][e], c.params["gamma"]
+    assert abs(r - 1.0) > 0.05 and out["tree.node_terminations"].sum() > 0
+    V = r / (1 - g)
+    sums = [t["G"][0] for *_, t in _steps(solved, "fetch_terminal") if t["t"]]
+    assert sums == [V] and out["tree.edge_value_sum"][0, a] >= V
+
+
 def test_a_case_refuses_inputs_it_cannot_solve(cases):
     c = cases["dop.probability"]
     short = {**c.inputs, "q.keys": c.inputs["q.keys"][1:], "q.values": c.inputs["q.values"][1:],
@@ -224,30 +243,3 @@ def test_a_case_refuses_inputs_it_cannot_solve(cases):
 
 def test_the_row_width_is_the_specs():
     assert K.row_width(A, 2, 4) == 5 + 2 * A + 5 * 2 * 4
-
-
-def _tape(K: int) -> dict:
-    """The tape of cases_select's policy case: K uniforms, then K integers in [0, 125)."""
-    return {"op": np.array([0, 1]), "ndim": np.array([1, 1]), "dims": np.array([[K, -1]] * 2),
-            "low": np.array([0, 0]), "high": np.array([0, 125]), "uniforms": np.arange(K) / K,
-            "integers": np.arange(K, dtype=np.int64)}
-
-
-def test_a_tape_serves_its_draws_in_order_and_refuses_others():
-    """refdop.oracle.tape.Player: what cases_select's roll-out policy case draws from."""
-    from refdop.oracle.tape import Player
-    p = Player(_tape(3))
-    assert np.array_equal(p.random(3), [0, 1 / 3, 2 / 3])
-    assert np.array_equal(p.integers(0, 125, 3), [0, 1, 2])
-    p.finish()
-    with pytest.raises(OracleError, match=r"draw 0: the tape has random\(3,\), the code asked "
-                                          r"for integers\(3,\) in \[0, 125\)"):
-        Player(_tape(3)).integers(0, 125, 3)
-    p = Player(_tape(3))
-    p.random(3)
-    with pytest.raises(OracleError, match="used 1 of the tape's 2 draws"):
-        p.finish()
-    with pytest.raises(OracleError, match="only 2 draws"):
-        p.integers(0, 125, 3), p.random()
-    with pytest.raises(AttributeError, match="choice"):
-        Player(_tape(1)).choice(3)

@@ -70,6 +70,7 @@ def test_every_kind_has_its_specification():
     assert not missing
 
 
+@pytest.mark.benchmark
 def test_the_torch_adapter_in_the_doc_passes_the_network_cases(tmp_path):
     torch = pytest.importorskip("torch")
     code = next(b for b in _blocks(DOC) if b.startswith("# oracle-adapter: torch"))
@@ -86,3 +87,29 @@ def test_the_torch_adapter_in_the_doc_passes_the_network_cases(tmp_path):
     results = check(VECTORS, tmp_path / "r", ["nn"])
     assert len(results) >= 9 and all(r.status == "PASS" for r in results), [
         (r.name, r.worst.field, r.worst.note) for r in results if r.status != "PASS"]
+
+
+def test_the_io_loop_in_the_doc_writes_results_that_pass(tmp_path):
+    """docs/oracle.md's I/O loop with the example adapter's solvers (a 0-d loss included)."""
+    from oracle_mutants import load
+    code = next(b for b in _blocks(DOC) if b.startswith("# oracle-adapter: io"))
+    ns: dict = {}
+    exec(compile(code, "docs/oracle.md[io]", "exec"), ns)
+    solvers = load().SOLVERS
+    kinds = ("eq2", "eq3", "td_targets", "qnet_grads")
+    ns["run"](str(VECTORS), str(tmp_path / "r"),
+              lambda kind, p, x: solvers[kind](x, p) if kind in kinds else None)
+    results = check(VECTORS, tmp_path / "r", ["eq2", "eq3", "td", "nn.grads.*"])
+    assert len(results) >= 20 and all(r.status == "PASS" for r in results), [
+        (r.name, r.status) for r in results if r.status != "PASS"]
+
+
+def test_the_sizes_in_the_doc_are_the_committed_suites():
+    """docs/oracle.md's "99 cases, 1,635 files, 3.8 MB, of which the 30 search cases ..."."""
+    prov = json.loads((VECTORS / suite.PROVENANCE).read_text())["suite"]
+    n = len(json.loads((VECTORS / suite.MANIFEST).read_text())["cases"])
+    search = list(VECTORS.glob("search.*/*/*.npy"))
+    want = (f"{n} cases, {prov['files']:,} files, {prov['bytes'] / 1e6:.1f} MB, of which the "
+            f"{len(list(VECTORS.glob('search.*')))} search cases are {len(search):,} files "
+            f"and {sum(p.stat().st_size for p in search) / 1e6:.1f} MB")
+    assert want in " ".join(DOC.split()), want

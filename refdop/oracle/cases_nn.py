@@ -262,7 +262,8 @@ def adam_cases(rng: np.random.Generator, T: int = 20) -> list[Case]:
                    "root) matters", base, tiny, theta0),
         _adam_case("betas", "beta1 = 0.5, beta2 = 0.75, lr = 0.1: the bias correction at "
                    "work", {**base, "lr": 0.1, "beta1": 0.5, "beta2": 0.75}, grads, theta0),
-        _adam_case("clip", "global-norm clipping at 1: g <- g / max(1, ||g|| / 1)",
+        _adam_case("clip", "global-norm clipping at c = 1: n = sqrt(sum of g^2 over both "
+                   "arrays); if n > c, g <- g * (c / n)",
                    {**base, "grad_clip": 1.0}, grads, theta0),
     ]
 
@@ -296,8 +297,13 @@ def update_cases(rng: np.random.Generator) -> list[Case]:
     doc = ("D <- D U D^i (rows appended in order), then one Adam step of Eq. 1 per mini-batch "
            "order[0:5], order[5:10], order[10:13], targets from the current weights")
     platform = ("losses", *(f"theta.{k}" for k in PARAM_NAMES))
+    clip = ("as update.absorbing, with Adam's global-norm clipping at 1 over the six "
+            "gradient arrays of each mini-batch (the first batch's norm is below 1, the "
+            "others above)")
     return [Case(f"update.{m}", "q_update", doc, {**p, "terminal": m}, inputs, tolerances=tol,
-                 platform=platform) for m in ("absorbing", "mask")]
+                 platform=platform) for m in ("absorbing", "mask")] + [
+        Case("update.clip", "q_update", clip, {**p, "terminal": "absorbing", "grad_clip": 1.0},
+             inputs, tolerances=tol, platform=platform)]
 
 
 def build(rng: np.random.Generator) -> list[Case]:

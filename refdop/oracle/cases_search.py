@@ -7,7 +7,8 @@ A case (kind `search`, docs/spec/search.md) is either
     mode 'planner'  K planner decisions, each on a fresh tree (refdop.search.plan,
                     speculating on missing Q rows),
 
-with every random choice an input: U [K, D, H, row_width], the uniforms of each (call,
+on nav (one 'calls' case on fetch, whose steps read the case's pose table `valid`), with
+every random choice an input: U [K, D, H, row_width], the uniforms of each (call,
 descent, depth), laid out by role. Q comes from tables keyed by state key: q.* for
 Eq. 2 and 3, optionally qr.* for the roll-outs' greedy action (else q's), each with the
 rows `preloaded` before the first call (the others are missing: the kernel reports them
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-import sims
+from refdop.oracle.cases_sim import make_sim
 from refdop.oracle.suite import OracleError, close, exact
 from refdop.search import QRows, Search, SearchParams, Tree, plan
 from refdop.search import kernel as K
@@ -112,7 +113,7 @@ def _tables(sim, inputs: dict, log: list, fns=None, speculative=False
 
 
 def _sim(p: dict):
-    return sims.make(p["task"], noise=p["noise"])
+    return make_sim(p["task"], p)
 
 
 def search_params(p: dict) -> SearchParams:
@@ -176,6 +177,8 @@ def _calls(sim, inputs: dict, p: dict, capacity: int, fns) -> tuple[dict, dict]:
     log: list = []
     q, qr, sources = _tables(sim, inputs, log, fns)
     search = Search(sim, p["rule"], search_params(p), capacity=capacity)
+    if "valid" in inputs:  # fetch: the steps read the case's pose table, as sim.fetch.*
+        search.consts = search.consts._replace(valid=inputs["valid"].astype(bool))
     results, action, explored, calls, counters = [], [], [], [], []
     for root, block in zip(inputs["roots"], inputs["U"], strict=True):
         r = search.run(root, p["lam"], Uniforms(block), q=q, rollout=p["rollout"], qr=qr,
@@ -203,6 +206,8 @@ def _planner(sim, inputs: dict, p: dict, capacity: int, fns) -> tuple[dict, dict
     if "qr" in sources:
         raise OracleError("a planner case reads one Q table (q.*): the planner's roll-outs "
                           "are greedy in the planning Q")
+    if "valid" in inputs:
+        raise OracleError("the planner cases are nav's: a fetch search case is mode 'calls'")
     sp, policy = search_params(p), _policy_tree(sim, inputs)
     A, S = sim.n_actions, sim.state_shape[0]
     roots, U = inputs["roots"], inputs["U"]

@@ -5,8 +5,9 @@ uniforms, and a stand-in Q (`nav_q`), tabled at the rows the search reads. Input
 machine-independent: roots from Delta's draws, U from Generator.random (a few entries
 set to exact constants), Q rows from integer arithmetic and one IEEE division, the
 planner's policy tree from random-UCT searches (one candidate per visit: no Eq. 3
-choice, so no libm); REQUIRE draws the uniforms again until a case shows what it
-names, so that the planted bug of docs/oracle.md's table cannot pass it.
+choice, so no libm), fetch's pose table as in sim.fetch.*; REQUIRE draws the uniforms
+again until a case shows what it names, so that the planted bug of docs/oracle.md's table
+cannot pass it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 import sims
 from refdop.oracle.cases_search import CAPACITY, Uniforms, search_params, solve, tolerances
-from refdop.oracle.suite import Case
+from refdop.oracle.suite import Case, OracleError
 from refdop.search import Search
 from refdop.search import kernel as K
 from refdop.search.admissible import admissible_mask
@@ -24,6 +25,7 @@ from refdop.search.tree import root_action
 GOAL = (15, 12, 3)  # nav's default targets: every state carries them
 NAV_KEYS = sims.make("nav").keys
 NEAR = (14, 12, 3, *GOAL)  # robot 0 one square left of its target: a = 3 ends the episode
+N_ACTIONS = {"nav": 125, "fetch": 10}
 
 
 def nav_q(kind: str):
@@ -100,7 +102,8 @@ BASE = {"task": "nav", "noise": 0.05, "mode": "calls", "rule": "admissible", "ro
 
 def uniforms(rng, p: dict, K_: int) -> np.ndarray:
     """U [K, D, H, row_width] for K calls of params p."""
-    return rng.random((K_, p["descents"], p["H"], K.row_width(125, p["M"], p["rollout_cap"])))
+    A = N_ACTIONS[p["task"]]
+    return rng.random((K_, p["descents"], p["H"], K.row_width(A, p["M"], p["rollout_cap"])))
 
 
 class _Memo:
@@ -136,11 +139,13 @@ def rows_of(inputs: dict, p: dict, fns: dict) -> dict[str, set]:
 
 
 def search_case(name: str, doc: str, p: dict, roots, U, q: str | None = "sparse",
-                qr: str | None = None, preload: bool = True, policy: dict | None = None) -> Case:
+                qr: str | None = None, preload: bool = True, extra: dict | None = None) -> Case:
     """A case whose tables hold the rows its search reads: all present before the first
     call (preload), or none (the caller fills them). A training case without preload
-    holds every row the kernel asks for (stopped steps ask for rows of zero-row plans)."""
-    inputs = {"roots": np.asarray(roots, np.int64).reshape(-1, 6), "U": U, **(policy or {})}
+    holds every row the kernel asks for (stopped steps ask for rows of zero-row plans).
+    extra: more inputs (the planner's policy tree, fetch's pose table)."""
+    inputs = {"roots": np.array(roots, np.int64).reshape(len(roots), -1), "U": U,
+              **(extra or {})}
     fns = {k: _Memo(nav_q(v)) for k, v in (("q", q), ("qr", qr)) if v is not None}
     keys = rows_of(inputs, p, fns) if fns else {}
     if p["mode"] == "calls" and not preload:
@@ -216,6 +221,21 @@ def _equal_eps_matters(c: Case) -> bool:
         first, u[6 + 2 * 125::5][:n], acts, strict=False))
 
 
+def _shared_table_matters(c: Case) -> bool:
+    """Without a qr table, the roll-outs' misses go to q's table, labelled 0, and only
+    keys not present after the table-0 batch: a qr table of its own (a copy of q's,
+    filled apart) gives other fills."""
+    out = solve(c.inputs, c.params)[0]
+    twin = {**c.inputs, **{f"qr.{f}": c.inputs[f"q.{f}"] for f in ("keys", "values",
+                                                                   "preloaded")}}
+    try:
+        other = solve(twin, c.params)[0]
+    except OracleError:  # the twin asks for rows the case's table has not: other fills
+        return True
+    return bool((other["fills.table"] == 1).any()) and not all(
+        np.array_equal(out[f], other[f]) for f in ("fills.keys", "fills.batch"))
+
+
 def _unsorted_batch(c: Case) -> bool:
     out = solve(c.inputs, c.params)[0]
     return any(np.any(np.diff(out["fills.keys"][out["fills.batch"] == b]) < 0)
@@ -260,6 +280,8 @@ REQUIRE = {
     "rollout_eps": _equal_eps_matters,
     "fill_rows": _unsorted_batch,
     "planner.uct": _rules_differ,
+    "fill_shared": _shared_table_matters,
+    "fetch_terminal": lambda c: bool(solve(c.inputs, c.params)[0]["executed.terminals"].any()),
 }
 
 
@@ -354,5 +376,20 @@ def build(rng: np.random.Generator) -> list[Case]:
         "tree (policy.*), root action by visits", {"mode": "planner", "rule": "one-random",
                                                    "rollout": "tree", "root": "visits",
                                                    "descents": 4}, [r[2], r[3]], q=None,
-        policy=policy)
+        extra=policy)
+    # the cases below came later: appended, so that the ones above keep their uniforms
+    add("fill_shared", "no qr table and no row preloaded: the roll-outs' misses go to q's "
+        "table, one batch after the table-0 batch, of the keys still missing then",
+        {"rollout": "q", "descents": 2}, [r[0], r[1]], preload=False)
+    add("planner.terminal", "a terminal planner decision's action is -1 (a caller draws the "
+        "action to execute; the output does not hold it)",
+        {"mode": "planner", "rule": "one-random", "descents": 2}, [r[4], goal], q=None)
+    fetch = sims.make("fetch")
+    add("fetch_terminal", "fetch (A = 10, its pose table an input): an executed step into the "
+        "goal backs up V(s') = r / (1 - gamma) with r the reward of that step (0.948..., "
+        "not 1)", {"task": "fetch", "target": fetch.target.tolist(),
+                   "plant": fetch.plant.tolist(), "rule": "all", "H": 1, "M": 1,
+                   "descents": 12, "rollout_cap": 3},
+        [[fetch.goal[0] - 1, *fetch.goal[1:].tolist()]], q=None,
+        extra={"valid": fetch.valid.copy()})
     return cases

@@ -6,17 +6,16 @@
                    C [K] and the tie-break uniform u [K] -> the scores [K, A] and the
                    selected action [K] (Eq. 3); value 'q' is DOP's Q_theta term, 'mean'
                    the UCT baselines' mean backed-up return (values are then sums)
-    policy.*       the epsilon-greedy roll-out policy: greedy actions, the explore uniforms
-                   and the random actions [K] -> the actions taken [K]
+
+The roll-out policy's epsilon-greedy choice is pinned inside whole searches
+(search.rollout_eps, search.rollout_random: refdop.oracle.cases_search).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from refdop.agent.policy import EpsilonGreedy
 from refdop.oracle.suite import Case, close, exact
-from refdop.oracle.tape import Player
 from refdop.search import tree as T
 from refdop.search.admissible import admissible_mask
 
@@ -47,32 +46,7 @@ def compute_eq3(inputs: dict, p: dict) -> dict:
             "action": np.array(actions, np.int64)}
 
 
-class _Given:
-    """A policy whose actions are given (the greedy half of the epsilon-greedy policy)."""
-
-    def __init__(self, actions):
-        self.actions = actions
-
-    def act(self, states, rng=None):
-        return self.actions
-
-
-def compute_eps_greedy(inputs: dict, p: dict) -> dict:
-    """kind eps_greedy: refdop's EpsilonGreedy.act, its two draws (the explore uniforms,
-    then the random actions) served from the inputs."""
-    K = len(inputs["greedy"])
-    tape = {"op": np.array([0, 1]), "ndim": np.array([1, 1]),
-            "dims": np.array([[K, -1], [K, -1]]), "low": np.array([0, 0]),
-            "high": np.array([0, p["n_actions"]]), "uniforms": inputs["u"],
-            "integers": inputs["random_action"]}
-    rng = Player(tape)
-    act = EpsilonGreedy(_Given(inputs["greedy"]), p["eps"], p["n_actions"]).act(
-        np.zeros((K, 1), np.int64), rng)
-    rng.finish()
-    return {"action": np.asarray(act, np.int64)}
-
-
-KINDS = {"eq2": compute_eq2, "eq3": compute_eq3, "eps_greedy": compute_eps_greedy}
+KINDS = {"eq2": compute_eq2, "eq3": compute_eq3}
 
 
 def _eq2(name: str, mode: str, doc: str, q, lam, eps, u_extra=None, u_pick=None) -> Case:
@@ -123,16 +97,6 @@ def eq2_cases(rng: np.random.Generator) -> list[Case]:
     return out
 
 
-def policy_cases(rng: np.random.Generator) -> list[Case]:
-    K, A, eps = 40, 125, 0.1
-    u = rng.random(K)
-    u[:5] = [0.0, 0.0999999999, 0.1, 0.1000000001, 0.9999999999]  # u = eps: no exploration
-    inputs = {"greedy": rng.integers(0, A, K), "u": u, "random_action": rng.integers(0, A, K)}
-    return [Case("policy.eps_greedy", "eps_greedy", "the roll-out policy: the random action "
-                 "where u < eps (strict), else the greedy one", {"eps": eps, "n_actions": A},
-                 inputs, tolerances={"action": exact()})]
-
-
 def _eq3(name: str, value: str, doc: str, values, eta, candidate, C, u) -> Case:
     values = np.asarray(values, np.float64)
     K = len(values)
@@ -179,4 +143,4 @@ def eq3_cases(rng: np.random.Generator) -> list[Case]:
 
 
 def build(rng: np.random.Generator) -> list[Case]:
-    return eq2_cases(rng) + eq3_cases(rng) + policy_cases(rng)
+    return eq2_cases(rng) + eq3_cases(rng)

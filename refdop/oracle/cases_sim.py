@@ -24,7 +24,9 @@ REWARD_TOL = {"nav": close(1e-12, 1e-12), "fetch": close(1e-12, 1e-12),
 NO_NOISE = (0.99, 0.0)  # u[k] that never replaces the action (u0 >= noise)
 
 
-def _make(task: str, params: dict):
+def make_sim(task: str, params: dict):
+    """The simulator of a case's params (`task`, `noise`, and `obs_size`, fetch's `target`
+    and `plant` where given)."""
     kw = {k: params[k] for k in ("noise", "obs_size") if k in params}
     if task == "fetch":
         kw.update(target=tuple(params["target"]), plant=tuple(params["plant"]))
@@ -33,7 +35,7 @@ def _make(task: str, params: dict):
 
 def compute_step(inputs: dict, params: dict) -> dict:
     """kind sim_step: one batch of transitions with the uniforms given."""
-    sim = _make(params["task"], params)
+    sim = make_sim(params["task"], params)
     if params["task"] == "fetch":  # the pose table is an input too: the kernel reads it
         states = np.ascontiguousarray(inputs["states"], np.int64)
         nxt, r, t = np.empty_like(states), np.empty(len(states)), np.empty(len(states), bool)
@@ -47,14 +49,14 @@ def compute_step(inputs: dict, params: dict) -> dict:
 
 def compute_observe(inputs: dict, params: dict) -> dict:
     """kind sim_observe: the uint8 images of states, and their keys."""
-    sim = _make(params["task"], params)
+    sim = make_sim(params["task"], params)
     states = inputs["states"]
     return {"obs_u8": sim.observe_batch_u8(states), "keys": sim.keys(states)}
 
 
 def compute_fetch_valid(inputs: dict, params: dict) -> dict:
     """kind fetch_valid: the reachable, collision-free pose table [NX, NY, NZ, NP]."""
-    return {"valid": _make("fetch", params).valid}
+    return {"valid": make_sim("fetch", params).valid}
 
 
 KINDS = {"sim_step": compute_step, "sim_observe": compute_observe,
@@ -286,6 +288,9 @@ def handover_cases(rng: np.random.Generator) -> list[Case]:
     human = _with(base, bx=9, by=10, hx=14, hy=10, heading=0)  # 0.5 m from the human
     walk = [s for s, _ in ep[::3]] + [take_s]
     touch = _touch_states(sim)
+    held = sim.step_batch_uniforms(np.array([take_s]), np.array([take_a]),
+                                   np.array([[1.0, 0.0]]))[0][0].tolist()  # the left hand's
+    right = _with(held, holder=1, r_open=0, l_open=1)
     return [
         _step("handover", "handover", "a closed hand touching the ball takes it (terminal); "
               "an open one at the same place does not", [
@@ -304,6 +309,10 @@ def handover_cases(rng: np.random.Generator) -> list[Case]:
             (_with(base, rf=4, rh=0), 13), (_with(base, rh=0), 10), (_with(base, rl=4), 11),
             (_with(base, rh=5), 9), (base, 21), (base, 24), (_with(base, tilt=0), 5),
             (_with(base, pan=4), 8)]),
+        _step("held", "handover", "a hand that holds the ball keeps it: opening it, moving "
+              "the arm or the body changes nothing of holder (contact runs only while the "
+              "human holds the ball); the ball moves with the hand", [
+                  (held, 22), (held, 16), (held, 0), (right, 21), (right, 9), (right, 3)]),
         _step("clock", "handover", "the clock wraps 23 -> 0 and the human sways with it", [
             (_with(base, clock=23), 0), (_with(base, clock=2), 0), (_with(base, clock=11), 0)]),
         _step("noise", "handover", "u0 < noise replaces the action by min(floor(u1 * 25), 24)",
@@ -311,8 +320,11 @@ def handover_cases(rng: np.random.Generator) -> list[Case]:
                (base, 1, (0.01, 0.9999999999))]),
         _step("random", "handover", "states of a scripted episode, random actions and uniforms",
               [(s, int(rng.integers(25)), tuple(rng.random(2))) for s in walk]),
-        _observe("handover", [base, take_s, _with(take_s, holder=1), wall],
-                 "the head camera: human, ball and hands"),
+        _observe("handover", [base, take_s, _with(take_s, holder=1), wall,
+                              _with(take_s, tilt=4), _with(held, tilt=4),
+                              _with(take_s, heading=1, pan=1, tilt=3, r_open=0)],
+                 "the head camera: human, ball and hands; tilted (a fractional horizon, the "
+                 "human cut at the near plane), open and closed hands, a held ball"),
     ]
 
 

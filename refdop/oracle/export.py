@@ -8,7 +8,8 @@ are exact arithmetic on those bit streams) and built with exact operations (+ - 
 sqrt, powers of two, roundings) or drawn by Pillow from integer coordinates: no libm
 or BLAS call makes an input, so inputs are the same bits on every machine with the same
 library versions. The one exception is fetch's pose table (`valid`, a bool input of the
-fetch steps): trigonometry and LAPACK, thresholded far from its edges (tests pin it).
+fetch steps and of search.fetch_terminal): trigonometry and LAPACK, thresholded far from
+its edges (tests pin it).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ KINDS = {**cases_sim.KINDS, **cases_nn.KINDS, **cases_select.KINDS, **cases_sear
 #: the stages in the order they run in DOP, each with the module that builds it (each
 #: builder draws from its own child of the seed, so adding a case to one changes no other)
 BUILDERS = (("sim", cases_sim.build), ("nn", cases_nn.build),
-            ("eq2/eq3/policy", cases_select.build), ("search", cases_search_build.build))
+            ("eq2/eq3", cases_select.build), ("search", cases_search_build.build))
 
 
 def check_seed(seed, what: str = "seed") -> int:

@@ -23,7 +23,7 @@ SCHEMA = "refdop-oracle"
 SCHEMA_VERSION = 2
 NAME = r"^[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*$"
 FILE = r"^(?!(.*/)?\.\.?(/|$))[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*\.npy$"
-STAGES = ("sim", "obs", "nn", "td", "adam", "update", "policy", "eq2", "eq3", "search")
+STAGES = ("sim", "obs", "nn", "td", "adam", "update", "eq2", "eq3", "search")
 MAX_SEED = 2**63 - 1
 
 
