@@ -2,11 +2,13 @@
 updates, and time per simulator transition, as a ratio to DOP's.
 
     python benchmarks/bench_algos.py [--task nav] [--repeats 3] [--set key=value ...]
+    python benchmarks/bench_algos.py --quick        # one repeat, T = 2
 
 Each algorithm runs its first training iteration (collect + update; the evaluations
 are off, so only training is timed) in this process, after one warm-up iteration on
 another seed so that Numba's kernels are loaded. The target: no algorithm is more
-than 3x slower per simulator transition than DOP.
+than 3x slower per simulator transition than DOP (the reference planners, which take
+no transition in training, show '-').
 """
 
 from __future__ import annotations
@@ -39,7 +41,10 @@ def main() -> None:
     p.add_argument("--task", default="nav")
     p.add_argument("--repeats", type=int, default=3, help="timed iterations (best is kept)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--quick", action="store_true", help="one repeat, T = 2")
     a = p.parse_args()
+    if a.quick:
+        a.repeats, a.set = 1, ["T=2", *a.set]
     config = cfg.with_overrides(cfg.preset(a.task), a.set + ["iterations=1",
                                                              "eval_planner=false",
                                                              "eval_episodes=1",
@@ -54,10 +59,14 @@ def main() -> None:
     print(f"{'algo':>12} {'wall s':>8} {'train s':>8} {'sim calls':>10} {'updates':>8} "
           f"{'us/transition':>14} {'vs DOP':>7}")
     for algo, r in rows.items():
-        per = r["wall"] / max(r["sim_calls"], 1)
+        name = f"{algorithms.label(algo):>12} {r['wall']:8.3f} {r['train']:8.3f} " \
+            f"{r['sim_calls']:10d} {r['updates']:8d}"
+        if not r["sim_calls"]:
+            print(f"{name} {'-':>14} {'-':>7}")
+            continue
+        per = r["wall"] / r["sim_calls"]
         flag = "" if per / ref <= TARGET else f"  over the {TARGET:g}x target"
-        print(f"{algorithms.label(algo):>12} {r['wall']:8.3f} {r['train']:8.3f} "
-              f"{r['sim_calls']:10d} {r['updates']:8d} {per * 1e6:14.1f} {per / ref:7.2f}{flag}")
+        print(f"{name} {per * 1e6:14.1f} {per / ref:7.2f}{flag}")
 
 
 if __name__ == "__main__":

@@ -2,16 +2,23 @@
 
 Usage:
     python benchmarks/bench_sims.py [--tasks nav fetch handover] [--seconds 1.0] [--json]
+    python benchmarks/bench_sims.py --quick      # 0.2 s per figure
 
 Everything runs on one thread, pinned to one CPU: the thread-count variables
-below are set before NumPy and Numba are imported. For the jitted simulators (nav,
-fetch) the step measurements are repeated in a subprocess under NUMBA_DISABLE_JIT=1
-(plain Python kernels) and printed side by side with the ratio. Measured:
+below are set before NumPy and Numba are imported. Every simulator's model is its
+jitted kernels (sims.base), so the step measurements are repeated in a subprocess
+under NUMBA_DISABLE_JIT=1 (the same kernels as plain Python) and printed side by
+side with the ratio. Measured:
 
 - step_batch: `sim.step_batch` on K random (state, action) pairs, one call per batch
-  (nav and fetch: the inner loop runs in Numba);
-- step: single `sim.step` calls along a random-action trajectory (reset at terminals);
-- observe_u8: one call per state, over 256 states from such a trajectory.
+  (the inner loop runs in Numba, each simulator's step inlined);
+- step: single `sim.step` calls along a random-action trajectory (reset at terminals):
+  one kernel call from Python each, the cost a Python caller pays;
+- observe_u8: one call per state, over 256 states from such a trajectory;
+- handover only, contact: the kernel's "a closed hand touching the ball takes it"
+  decisions per second (sims.handover_model.touches, in a jitted loop) beside
+  pymunk's query of the same rule (sims.handover_physics.BallContact, the reference
+  tests/test_handover.py holds the kernel to).
 
 Targets: nav step_batch >= 1,000,000 steps/s and observe < 50 us; fetch
 step >= 100,000 steps/s and observe < 100 us; handover step >= 20,000 steps/s and
@@ -32,11 +39,13 @@ import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from numba import njit  # noqa: E402
 
 import sims  # noqa: E402
+from sims.handover_model import touches  # noqa: E402
+from sims.handover_physics import BallContact  # noqa: E402
 
-JITTED = ("nav", "fetch")
-BATCH = {"nav": 100_000, "fetch": 100_000}
+BATCH = 100_000
 #: (measure, bound, "min" or "max") per task: the issue's targets
 TARGETS = {("nav", "step_batch"): (1e6, "min"), ("nav", "observe_us"): (50.0, "max"),
            ("fetch", "step"): (1e5, "min"), ("fetch", "observe_us"): (100.0, "max"),
@@ -73,12 +82,11 @@ def measure(task: str, seconds: float, with_observe: bool = True,
     rng = np.random.default_rng(0)
     states, actions = _trajectory(sim, rng, 256)
     out: dict[str, float] = {}
-    k = batch or BATCH.get(task)
-    if k:
-        idx = rng.integers(0, len(states), k)
-        bs, ba = states[idx], rng.integers(0, sim.n_actions, k)
-        out["step_batch"] = _rate(lambda: len(sim.step_batch(bs, ba, rng)[1]), seconds)
-        out["batch"] = float(k)
+    k = batch or BATCH
+    idx = rng.integers(0, len(states), k)
+    bs, ba = states[idx], rng.integers(0, sim.n_actions, k)
+    out["step_batch"] = _rate(lambda: len(sim.step_batch(bs, ba, rng)[1]), seconds)
+    out["batch"] = float(k)
     state = [states[0]]
 
     def single(n=1000):
@@ -98,7 +106,45 @@ def measure(task: str, seconds: float, with_observe: bool = True,
             return len(states)
         out["observe"] = _rate(observe, seconds)
         out["observe_us"] = 1e6 / out["observe"]
+    if task == "handover" and with_observe:
+        out.update(contact_rates(sim, states, seconds))
     return out
+
+
+@njit(cache=True)
+def _touch_loop(c, balls, layers, hands, hand_layers, closed, out):
+    """touches() on every row: balls/hands float64 [K, 2], layers int64 [K]."""
+    n = 0
+    for k in range(balls.shape[0]):
+        out[k] = touches(c, balls[k], layers[k], hands[k], hand_layers[k], closed[k])
+        n += out[k]
+    return n
+
+
+def contact_rates(sim, states, seconds: float) -> dict[str, float]:
+    """Contact decisions per second: the kernel's, in a jitted loop, and pymunk's query,
+    on the hands and ball of the trajectory's states (both hands, open or closed)."""
+    w = sim.worlds(states)
+    balls = np.array([x["ball"][:2] for x in w for _ in range(2)])
+    hands = np.array([h[:2] for x in w for h in x["hands"]])
+    layers = np.repeat(states[:, 17], 2)
+    hand_layers = states[:, [7, 10]].reshape(-1)
+    closed = (states[:, [11, 12]] == 0).reshape(-1)
+    out = np.empty(len(balls), np.bool_)
+    c = sim.jit_kernels()
+    contact = BallContact()
+
+    def pymunk_calls():
+        for x, s in zip(w, states.tolist(), strict=True):
+            contact.closed_touching(x["ball"][:2], s[17], [h[:2] for h in x["hands"]],
+                                    (s[7], s[10]), (s[11] == 0, s[12] == 0))
+        return 2 * len(w)
+
+    big = [np.repeat(a, 200, axis=0) for a in (balls, layers, hands, hand_layers, closed)]
+    big_out = np.empty(len(big[0]), np.bool_)
+    _touch_loop(c, balls, layers, hands, hand_layers, closed, out)
+    kernel = _rate(lambda: (_touch_loop(c, *big, big_out), len(big_out))[1], seconds)
+    return {"contact_kernel": kernel, "contact_pymunk": _rate(pymunk_calls, seconds)}
 
 
 def _nojit(tasks: list[str], seconds: float) -> dict[str, dict[str, float]]:
@@ -128,8 +174,11 @@ def main(argv: list[str] | None = None) -> int:
                         choices=sorted(sims.TASKS))
     parser.add_argument("--seconds", type=float, default=1.0)
     parser.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    parser.add_argument("--quick", action="store_true", help="0.2 s per figure")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.quick:
+        args.seconds = 0.2
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     if args.worker:  # the NUMBA_DISABLE_JIT=1 side: steps only, smaller batches
@@ -137,8 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(res))
         return 0
     jit = {t: measure(t, args.seconds) for t in args.tasks}
-    jitted = [t for t in args.tasks if t in JITTED]
-    plain = _nojit(jitted, args.seconds) if jitted else {}
+    plain = _nojit(args.tasks, args.seconds)
     if args.json:
         print(json.dumps({"jit": jit, "nojit": plain}))
         return 0
@@ -161,6 +209,11 @@ def main(argv: list[str] | None = None) -> int:
                      if name == "step_batch" and p else label)
             print(f"{t:<9} {label:<34} {_fmt(v, unit):>18} {_fmt(p, unit):>20} {ratio:>6}  "
                   f"{_check(t, name, v)}")
+    if "contact_kernel" in jit.get("handover", {}):
+        k, p = jit["handover"]["contact_kernel"], jit["handover"]["contact_pymunk"]
+        print(f"{'handover':<9} {'contact: kernel / pymunk query':<34} "
+              f"{_fmt(k, 'calls/s'):>18} {_fmt(p, 'calls/s'):>20} {k / p:5,.0f}x  "
+              "(reference: pymunk)")
     return 0
 
 

@@ -25,12 +25,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from refdop import config as cfg  # noqa: E402
-from refdop.agent.planner import FastSearchPlanner  # noqa: E402
+from refdop.agent.planner import SearchPlanner  # noqa: E402
 from refdop.agent.policy import QPolicy  # noqa: E402
 from refdop.experiment.evaluate import evaluate  # noqa: E402
 from refdop.experiment.harness import Run, make_sim  # noqa: E402
 from refdop.search import SearchParams  # noqa: E402
-from refdop.search.sim_kernels import planning_kernels  # noqa: E402
 
 ALGOS = ("dop", "vanilla-uct", "random-uct")
 BASELINE_KEYS = ("dqn_", "td_", "qcp_")  # keys of algorithms the study does not run
@@ -68,9 +67,9 @@ def untrained_planner_reward(config: cfg.Config, seed: int) -> float:
     sim, algo = run.sim, run.algorithm
     q = QPolicy(algo.learner.net, sim)
     params = SearchParams.from_config(config, descents=config.eval_descents)
-    planner = FastSearchPlanner(sim, planning_kernels(sim), "admissible", params, q.q,
-                                cfg.lambda_schedule(config, 1), config.rollout_eps, None,
-                                config.eval_root)
+    rollout = "random" if config.rollout_policy == "random" else "q"  # as Algorithm1.planner
+    planner = SearchPlanner(sim, "admissible", params, q.q, cfg.lambda_schedule(config, 1),
+                            rollout, None, config.eval_root)
     ev = evaluate(sim, planner, config.eval_episodes, config.eval_horizon,
                   run.streams.evaluation, "planner")
     return ev["reward"]

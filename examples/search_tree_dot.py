@@ -15,10 +15,10 @@ import argparse
 import numpy as np
 
 from refdop import config as cfg
-from refdop.agent.policy import EpsilonGreedy, QPolicy
+from refdop.agent.policy import QPolicy
 from refdop.nn import QNetwork
 from refdop.nn.checkpoint import load_checkpoint
-from refdop.search import Search, SearchParams, to_dot
+from refdop.search import QRows, Search, SearchParams, to_dot
 from sims.nav import Nav
 
 
@@ -40,8 +40,8 @@ def main() -> None:
     search = Search(sim, "admissible", SearchParams.from_config(c))
     q = QPolicy(net, sim)
     s = sim.reset(rng)
-    search.run(s, args.lam, rng, q_fn=q.q,
-               rollout_policy=EpsilonGreedy(q, c.rollout_eps, sim.n_actions).act)
+    # Q_theta for Eq. 2 and 3, and the roll-outs epsilon-greedy in the same Q
+    search.run(s, args.lam, rng, q=QRows(q.q, sim.n_actions, sim), rollout="q")
     root = search.tree.find(sim.key(s))
     with open(args.out, "w", encoding="utf-8") as fh:
         fh.write(to_dot(search.tree, root=root, depth=2, C=c.C, action_names=sim.action_names))

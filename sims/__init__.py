@@ -8,7 +8,6 @@ and `refdop/Handover-v0` (`GYM_IDS`; the environment is `sims.gym_env.SimEnv`).
 from __future__ import annotations
 
 import importlib
-
 from typing import TYPE_CHECKING
 
 from sims.errors import SimulatorError

@@ -86,6 +86,7 @@ def test_corrupt_results_file(tmp_path, capsys):
     assert "results.jsonl:1: corrupt results line" in err and err.count("\n") == 1
 
 
+@pytest.mark.benchmark
 def test_other_config_in_out_dir_is_refused(tmp_path, capsys):
     out = str(tmp_path / "run")
     args = ["nav", "--iterations", "1", "--seeds", "1", "--set", "T=2", "--quiet", "--out", out]
@@ -94,6 +95,7 @@ def test_other_config_in_out_dir_is_refused(tmp_path, capsys):
     assert "another config (H: 4 vs 3)" in capsys.readouterr().err
 
 
+@pytest.mark.benchmark
 def test_identical_invocations_give_identical_results(tmp_path):
     args = ["nav", "--algo", "dop,vanilla-uct", "--iterations", "2", "--seeds", "2",
             "--set", "T=3", "--quiet"]
@@ -122,6 +124,7 @@ def test_truncated_run_resumes_to_the_same_results(tmp_path):
     assert (part / "results.jsonl").read_text() == before
 
 
+@pytest.mark.benchmark
 def test_interrupted_subprocess_resumes_to_the_same_results(tmp_path):
     """Ctrl-C (SIGINT) mid-sweep: exit 130, a clean message, and a resume that ends with
     exactly the results of an uninterrupted sweep."""
@@ -157,6 +160,7 @@ def test_help_lists_tasks_algos_and_every_key():
     assert "lambda0" in p.stdout and "0.5" in p.stdout
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("task", ["fetch", "handover"])
 def test_fetch_and_handover_run_end_to_end(task, tmp_path):
     out = tmp_path / task
@@ -179,6 +183,7 @@ def _finished_run(tmp_path, name="run"):
     return out, args
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("damage, needle", [
     (lambda t: b"\xff\xfe not text\n", "not UTF-8"),
     (lambda t: t.replace(b'"reward":', b'"rewrd":', 1), "lacks the metric 'reward'"),
@@ -195,6 +200,7 @@ def test_damaged_results_file_is_refused_in_one_line(tmp_path, capsys, damage, n
     assert needle in err and err.count("\n") == 1 and "Traceback" not in err
 
 
+@pytest.mark.benchmark
 def test_torn_last_line_is_dropped_and_recomputed(tmp_path):
     ref, args = _finished_run(tmp_path, "ref")
     part = tmp_path / "part"
@@ -205,6 +211,7 @@ def test_torn_last_line_is_dropped_and_recomputed(tmp_path):
     assert without_timing(part / "results.jsonl") == without_timing(ref / "results.jsonl")
 
 
+@pytest.mark.benchmark
 def test_lost_checkpoint_is_written_again_on_resume(tmp_path):
     out, args = _finished_run(tmp_path)
     (out / "qnet-seed1.npz").unlink()

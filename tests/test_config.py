@@ -31,13 +31,14 @@ def test_every_field_documented():
 
 BAD = {
     "H": 0, "M": -1, "lambda0": 1.0, "eps_A": 1.5, "C": -0.1, "lr": 0.0, "gamma": 1.0,
-    "noise": -0.01, "iterations": 0, "T": 0, "rollout_cap": 0, "rollout_eps": 2.0,
+    "noise": -0.01, "iterations": 0, "T": 0, "rollout_cap": -1, "rollout_eps": 2.0,
     "lambda_step": -1.0, "lambda_max": 1.0, "eps_mode": "both", "descents": 0,
     "update": "never", "dataset_rollouts": 1, "batch_size": 0, "passes": 0,
     "terminal": "zero", "pi0": "expert", "beta1": 1.0, "beta2": -0.5, "adam_eps": 0.0,
     "grad_clip": -1.0, "conv_filters": 0, "hidden": 0, "key": "hash", "xi": 0.0,
     "eval_episodes": 0, "eval_horizon": 0, "eval_planner": "yes", "eval_descents": 0,
-    "eval_root": "best", "nav_reward": "square", "obs_size": -1,
+    "eval_root": "best", "nav_reward": "square", "obs_size": -1, "rollout_policy": "expert",
+    "eval_budgets": "1,0", "eval_disagreement": "yes",
 }
 #: a bad value of every algorithm's own parameter, by the algorithm that owns it
 BAD_PARAMS = {

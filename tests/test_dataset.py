@@ -118,8 +118,11 @@ def test_nav_observations_round_trip_bit_for_bit():
     ds.add_batch(states, sim.observe_batch_u8(states), actions, rewards, nxt,
                  sim.observe_batch_u8(nxt), terms)
     b = ds.all()
-    np.testing.assert_array_equal(b.obs, np.stack([sim.observe(s) for s in states]))
-    np.testing.assert_array_equal(b.next_obs, np.stack([sim.observe(s) for s in nxt]))
+    np.testing.assert_array_equal(b.obs, np.stack([to_float_obs(sim.observe_u8(s))
+                                                   for s in states]))
+    np.testing.assert_array_equal(b.next_obs, np.stack([to_float_obs(sim.observe_u8(s))
+                                                        for s in nxt]))
+    assert b.obs.dtype == np.float32
     np.testing.assert_array_equal(ds.states, states)
     image, state = int(np.prod(sim.obs_shape)), int(np.prod(sim.state_shape)) * 8
     assert ds.memory_per_transition() == 2 * image + 2 * state + 8 + 8 + 1

@@ -6,7 +6,7 @@ import pytest
 from refdop import config as cfg
 from refdop.algorithms.dop import DOPLearner
 from refdop.experiment.harness import run_algorithm, run_dop
-from refdop.search import Search, SearchParams
+from refdop.search import QRows, Search, SearchParams
 from refdop.seeding import make_streams
 from sims.nav import Nav
 
@@ -85,7 +85,7 @@ def test_update_moves_q_toward_the_td_targets():
 
 def test_update_lowers_the_td_loss_on_the_dataset():
     """With the paper's gamma the targets move with Q (bootstrapping): the TD loss on
-    D^{0:i}, re-evaluated after UPDATE, still falls. Measured 0.079 -> 0.044 (50 passes);
+    D^{0:i}, re-evaluated after UPDATE, still falls. Measured 0.085 -> 0.0076 (50 passes);
     a single pass is a single Adam step on these 24 transitions and can overshoot."""
     learner, c, full = _learner("passes=50")
     before, _ = learner.net.td_loss_and_grads(full, c.gamma, c.terminal)
@@ -96,9 +96,11 @@ def test_update_lowers_the_td_loss_on_the_dataset():
 
 def learner_search(sim, learner, c, rng):
     search = Search(sim, "admissible", SearchParams.from_config(c))
-    return search.run(sim.reset(rng), 0.5, rng, q_fn=learner.q_fn)
+    q = QRows(learner.q_fn, sim.n_actions, sim)
+    return search.run(sim.reset(rng), 0.5, rng, q=q, rollout="q")
 
 
+@pytest.mark.benchmark
 def test_update_per_step_and_greedy_pi0_run():
     c = cfg.with_overrides(TINY, ["update=step", "pi0=greedy", "dataset_rollouts=true"])
     h = run_dop(Nav(noise=0.0), c, seed=1)

@@ -5,7 +5,7 @@ import re
 import numpy as np
 from searchcase import fake_q, params_of, rule_of
 
-from refdop.search import Search, to_dot
+from refdop.search import QRows, Search, to_dot
 from sims.nav import Nav
 
 
@@ -14,7 +14,8 @@ def _search(variant):
     search = Search(sim, rule_of(variant), params_of(descents=3, eps_mode="offset"))
     rng = np.random.default_rng(0)
     s = sim.reset(rng)
-    search.run(s, 0.5, rng, q_fn=fake_q(sim))
+    q = QRows(fake_q(sim), sim.n_actions, sim) if search.rule == "admissible" else None
+    search.run(s, 0.5, rng, q=q, rollout="q" if q is not None else "tree")
     return sim, search, search.tree.find(sim.key(s))
 
 

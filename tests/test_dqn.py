@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from toysims import Bandit
 
 from refdop import algorithms
 from refdop import config as cfg
@@ -18,41 +19,9 @@ from refdop.algorithms.dqn import (
 from refdop.algorithms.replay import ReplayBuffer
 from refdop.errors import RefdopError
 from refdop.experiment.harness import run_algorithm
+from refdop.nn.images import to_float_obs
 from refdop.seeding import make_streams
-from sims.base import Simulator
 from sims.nav import Nav
-
-
-class Bandit(Simulator):
-    """One state; action 1 pays 1, action 0 pays 0; every step ends the episode."""
-
-    name = "bandit"
-    action_names = ("zero", "one")
-    state_shape = (1,)
-    state_dtype = np.dtype(np.int64)
-    obs_shape = (1, 8, 8)
-
-    def __init__(self, noise: float = 0.0):
-        self.noise = noise
-
-    def reset(self, rng):
-        return np.zeros(1, np.int64)
-
-    def step(self, state, action, rng):
-        return np.ones(1, np.int64), float(action == 1), True
-
-    def is_terminal(self, state):
-        return bool(state[0] == 1)
-
-    def key(self, state):
-        return int(state[0])
-
-    def observe_u8(self, state):
-        return np.full(self.obs_shape, 60 + 120 * int(state[0]), np.uint8)
-
-    def render_rgb(self, state):
-        return np.repeat(self.observe_u8(state)[0][..., None], 3, axis=2)
-
 
 TINY = ["noise=0.0", "conv_filters=2", "hidden=8", "batch_size=4", "eval_episodes=2",
         "eval_horizon=5"]
@@ -72,8 +41,9 @@ def dqn_of(sim, cp, seed=0):
 
 def bandit_transition(buf, action):
     sim = Bandit()
-    s = sim.reset(None)
-    s2, r, term = sim.step(s, action, None)
+    rng = np.random.default_rng(0)
+    s = sim.reset(rng)
+    s2, r, term = sim.step(s, action, rng)
     return buf.add(sim.observe_u8(s), action, r, sim.observe_u8(s2), term)
 
 
@@ -224,7 +194,7 @@ def test_dqn_learns_the_better_arm_of_a_bandit(loss):
     ticks = []
     h = run_algorithm(Bandit(), c[0], 0, "dqn", callback=ticks.append, params=c[1])
     s = np.zeros((1, 1), np.int64)
-    q = h.net.q_values(Bandit().observe(s[0])[None])[0]
+    q = h.net.q_values(to_float_obs(Bandit().observe_u8(s[0]))[None])[0]
     assert int(h.policy.act(s)[0]) == 1 and q[1] - q[0] > 2.0  # Q* = (0, 1 / (1 - 0.8))
     last = h.records[-1].metrics
     assert last["reward"] == 3.0 and last["success"] == 1.0

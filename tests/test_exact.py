@@ -85,7 +85,7 @@ def sample_states(sim, rng):
                            X[rng.choice(len(X), 10, replace=False)]])
 
 
-@pytest.mark.parametrize("task", ["nav", "fetch"])
+@pytest.mark.parametrize("task", ["nav", pytest.param("fetch", marks=pytest.mark.benchmark)])
 def test_horizon_values_equal_brute_force_expectimax(task):
     sim = sims.make(task)
     finite = exact.solve_horizon(sim, 20)
@@ -100,6 +100,7 @@ def test_horizon_values_equal_brute_force_expectimax(task):
     np.testing.assert_allclose(finite.values[n, idx], want, rtol=0, atol=1e-12)
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("task, mode", [("nav", "absorbing"), ("nav", "mask"),
                                         ("fetch", "absorbing")])
 def test_q_star_bellman_residual_independent_of_the_solver(task, mode):

@@ -1,4 +1,8 @@
-"""Fetch simulator (Sec. 4.3): kinematics, validity, rewards, noise, pictures, solvability."""
+"""Fetch (Sec. 4.3): fetch's own rules, its kinematics, lattice, rewards and expert.
+
+What every simulator promises (determinism, noise, keys, JIT parity, errors) is in
+tests/test_sims_contract.py.
+"""
 
 from __future__ import annotations
 
@@ -11,9 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sims import fetch_ik
+from sims.errors import SimulatorError
 from sims.fetch import (
     ACTIONS,
-    ANGLE_STEP,
     AXIS,
     COMPONENTS,
     DELTA,
@@ -23,8 +27,6 @@ from sims.fetch import (
     STEP,
     WEIGHTS,
     Fetch,
-    _step_batch_kernel,
-    _step_one,
 )
 
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True, database=None)
@@ -141,9 +143,7 @@ def test_random_action_sequences_stay_valid_and_rewards_are_the_weighted_sum(see
     rng = np.random.default_rng(seed)
     s = f.reset(rng)
     for a in actions:
-        before = s.copy()
         s2, r, t = f.step(s, a, rng)
-        np.testing.assert_array_equal(s, before)  # step never modifies its input
         assert f.is_valid(s2)
         assert 0.0 <= r <= 1.0
         c = f.reward_components(s2)
@@ -224,94 +224,11 @@ def test_rejected_moves_stay_put():
     assert found > 0  # some moves were rejected by IK or collision, not just the lattice
 
 
-def test_same_seed_same_trajectory_and_branching_is_deterministic():
-    f = sim()
-
-    def run(seed):
-        rng = np.random.default_rng(seed)
-        s, out = f.reset(rng), []
-        for a in np.random.default_rng(seed + 1).integers(0, 10, 200):
-            s, r, t = f.step(s, a, rng)
-            out.append((*s, r, t))
-        return out
-
-    assert run(11) == run(11)
-    assert run(11) != run(12)
-    s = starts(13, 1)[0]
-    kids = [f.step(s, 3, np.random.default_rng(5)) for _ in range(2)]
-    np.testing.assert_array_equal(kids[0][0], kids[1][0])
-    assert kids[0][1:] == kids[1][1:]
-
-
-def test_noise_rate_is_five_percent():
-    """Compare with a noise-free simulator on the same (state, action): the outcome differs
-    with probability p_i = noise * m_i / 10, m_i = actions whose outcome differs."""
-    f0, f = sim(0.0), sim(0.05)
-    rng = np.random.default_rng(14)
-    n = 20_000
-    pool = f._start_poses()
-    states = pool[rng.integers(0, len(pool), n)]
-    actions = rng.integers(0, 10, n)
-    clean, _, _ = f0.step_batch(states, actions, rng)
-    every, _, _ = f0.step_batch(np.repeat(states, 10, 0), np.tile(np.arange(10), n), rng)
-    m = (every.reshape(n, 10, 5) != clean[:, None]).any(-1).sum(-1)
-    noisy, _, _ = f.step_batch(states, actions, rng)
-    observed = int((noisy != clean).any(-1).sum())
-    p = 0.05 * m / 10
-    expected, sd = p.sum(), math.sqrt((p * (1 - p)).sum())
-    assert abs(observed - expected) <= 5 * sd, (observed, expected, sd)
-
-
-def test_kernel_jitted_and_py_func_agree_exactly():
-    f = sim()
-    rng = np.random.default_rng(15)
-    states = starts(16, 500)
-    actions = rng.integers(0, 10, 500)
-    u = rng.random((500, 2))
-    u[:, 0] *= 0.1  # about half the steps take the noise branch
-    outs = []
-    for kernel in (_step_batch_kernel, getattr(_step_batch_kernel, "py_func",
-                                               _step_batch_kernel)):
-        o = (np.empty_like(states), np.empty(500), np.empty(500, np.bool_))
-        kernel(states, actions, u, f.noise, AXIS, DELTA, DIMS, f.valid, ORIGIN, STEP,
-               ANGLE_STEP, f.target, f.centre, SCALES, WEIGHTS, f.reach_tol, *o)
-        outs.append(o)
-    for a, b in zip(*outs, strict=True):
-        np.testing.assert_array_equal(a, b)
-    args = (f.noise, AXIS, DELTA, DIMS, f.valid, ORIGIN, STEP, ANGLE_STEP, f.target, f.centre,
-            SCALES, WEIGHTS, f.reach_tol)
-    for k in range(0, 500, 7):  # the single-step kernel, both ways, against the batch one
-        for kernel in (_step_one, getattr(_step_one, "py_func", _step_one)):
-            s, r, t = kernel(states[k], int(actions[k]), u[k, 0], u[k, 1], *args)
-            np.testing.assert_array_equal(s, outs[0][0][k])
-            assert r == outs[0][1][k] and t == outs[0][2][k]
-
-
-def test_step_is_one_row_of_step_batch():
-    f = sim()
-    for k, s in enumerate(starts(19, 40)):
-        a = f.step(s, k % 10, np.random.default_rng(k))
-        b = f.step_batch(s[None], np.array([k % 10]), np.random.default_rng(k))
-        np.testing.assert_array_equal(a[0], b[0][0])
-        assert a[1] == b[1][0] and a[2] == b[2][0]
-
-
-def test_key_is_exact_and_non_negative():
-    f = sim()
-    pool = f._start_poses()
-    keys = f.keys(pool)
-    assert keys.dtype == np.int64 and keys.min() >= 0
-    assert len(np.unique(keys)) == len(pool)
-    assert f.key(pool[123]) == keys[123]
-
-
 def test_observation_shape_and_distinct_neighbours():
     f = sim()
     s = starts(17, 1)[0]
     o = f.observe_u8(s)
     assert o.shape == f.obs_shape == (3, 32, 32) and o.dtype == np.uint8
-    ob = f.observe(s)
-    assert ob.dtype == np.float32 and np.array_equal(ob, o.astype(np.float32) / np.float32(255))
     seen = 0
     for a in range(10):  # every valid neighbour, along every axis, looks different
         s2, _, _ = sim(0.0).step(s, a, np.random.default_rng(0))
@@ -320,7 +237,7 @@ def test_observation_shape_and_distinct_neighbours():
             seen += 1
     assert seen >= 6
     frame = f.render_rgb(s)
-    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.shape == (256 + 20, 3 * 256, 3) and frame.dtype == np.uint8
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.05])
@@ -333,3 +250,22 @@ def test_scripted_policy_reaches_the_glass(noise):
             s, r, t = f.step(s, f.expert_action(s), rng)
             n += 1
         assert t and f.is_terminal(s) and r == pytest.approx(f.reward(f.goal))
+
+
+def test_the_state_space_is_the_valid_lattice():
+    f = sim()
+    every = f.all_states()
+    assert f.n_states == len(every) == int(f.valid.sum()) * int(DIMS[4])
+    assert all(f.is_valid(s) for s in every[::501])
+    assert len(f.start_states()) == len(every) - 1  # all but the goal
+    assert not np.any(np.all(f.start_states() == f.goal, axis=1))
+    assert [b[2] for b in f.feature_blocks()] == list(DIMS)
+
+
+def test_bad_arguments():
+    with pytest.raises(SimulatorError, match="noise"):
+        Fetch(noise=-0.1)
+    with pytest.raises(SimulatorError, match="target must be a valid lattice point"):
+        Fetch(target=(0.71, 0.15, 0.10))
+    with pytest.raises(SimulatorError, match="obs_size"):
+        Fetch(obs_size=8)

@@ -19,9 +19,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("task", TASKS)
-@pytest.mark.parametrize("obs_dtype", ["uint8", "float32"])
-def test_check_env_passes(task, obs_dtype):
-    env = SimEnv(sims.make(task), max_steps=20, render_mode="rgb_array", obs_dtype=obs_dtype)
+def test_check_env_passes(task):
+    env = SimEnv(sims.make(task), max_steps=20, render_mode="rgb_array")
+    assert env.observation_space.dtype == np.uint8
+    assert env.observation_space.shape == env.sim.obs_shape
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # every other check_env warning fails the test
         warnings.filterwarnings("ignore", message=".*spec.*")  # unregistered envs have none

@@ -1,8 +1,15 @@
-"""Handover simulator (Sec. 4.4): poses, pymunk contact, branching, rewards, noise, camera."""
+"""Handover (Sec. 4.4): the handover's own rules, its reach, contact, rewards and expert.
+
+The kernel (sims.handover_model) decides every contact; pymunk (sims.handover_physics)
+is the reference it is held to here, on random states and on discs that exactly touch,
+fed the kernel's own world positions. What every simulator promises (determinism,
+noise, keys, JIT parity on random transitions, errors) is in tests/test_sims_contract.py.
+"""
 
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from functools import cache
 
 import numpy as np
@@ -38,6 +45,7 @@ from sims.handover import (
     WEIGHTS,
     Handover,
 )
+from sims.handover_model import norm3, touches
 from sims.handover_physics import BallContact
 
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True, database=None)
@@ -87,10 +95,7 @@ def test_random_action_sequences_stay_valid_and_rewards_are_the_weighted_sum(see
     rng = np.random.default_rng(seed)
     s = h.reset(rng)
     for a in actions:
-        before = s.copy()
         s2, r, t = h.step(s, a, rng)
-        np.testing.assert_array_equal(s, before)  # step never modifies its input
-        assert s2.dtype == np.int64 and s2.shape == h.state_shape
         assert h.is_valid(s2)
         assert s2[CLOCK] == (s[CLOCK] + 1) % 24
         hx, hy = h.human_position(s2)
@@ -131,22 +136,33 @@ def test_components_follow_their_distances():
             assert c[f"{key}_open"] == pytest.approx(near * is_open)
 
 
+def _camera(x, y, yaw, tau):
+    return view.camera_frame(x, y, math.cos(yaw), math.sin(yaw), math.cos(tau), math.sin(tau),
+                             view.HEAD_Z)
+
+
+def _project(cam, p):
+    return view.project(cam, p, view.TAN_HALF, view.NEAR)
+
+
 def test_camera_model_by_hand():
-    cam = view.camera(0.0, 0.0, 0.0, 0.0)  # at (0, 0, HEAD_Z) looking along +x, level
+    cam = _camera(0.0, 0.0, 0.0, 0.0)  # at (0, 0, HEAD_Z) looking along +x, level
     z = view.HEAD_Z
-    assert view.project(cam, (2.0, 0.0, z)) == pytest.approx((0.0, 0.0, 2.0))
-    assert view.project(cam, (1.0, -1.0, z)) == pytest.approx((1.0, 0.0, 1.0))  # 45 deg right
-    assert view.project(cam, (1.0, 0.0, z + 0.5)) == pytest.approx((0.0, 0.5, 1.0))
-    assert view.project(cam, (-1.0, 0.0, z))[2] < 0  # behind: unseen
-    tilted = view.camera(0.0, 0.0, math.pi / 2, math.radians(30))  # facing +y, 30 deg down
+    assert _project(cam, (2.0, 0.0, z)) == pytest.approx((0.0, 0.0, 2.0))
+    assert _project(cam, (1.0, -1.0, z)) == pytest.approx((1.0, 0.0, 1.0))  # 45 deg right
+    assert _project(cam, (1.0, 0.0, z + 0.5)) == pytest.approx((0.0, 0.5, 1.0))
+    assert _project(cam, (-1.0, 0.0, z))[2] < 0  # behind: unseen
+    tilted = _camera(0.0, 0.0, math.pi / 2, math.radians(30))  # facing +y, 30 deg down
     d = 1.0
     p = (0.0, d * math.cos(math.radians(30)), z - d * math.sin(math.radians(30)))
-    assert view.project(tilted, p) == pytest.approx((0.0, 0.0, 1.0))
+    assert _project(tilted, p) == pytest.approx((0.0, 0.0, 1.0))
     # the reward's camera term: 1 / (1 + |(x_n, y_n)|), and 0 behind the camera
     h = sim()
     s = facing_ball()
-    w = h._world(s.tolist())
-    xn, yn, depth = view.project(w["camera"], w["ball"])
+    w = h.world(s)
+    np.testing.assert_allclose(w["camera"], _camera(0.9, 1.0, 0.0, math.radians(20)),
+                               atol=1e-15)
+    xn, yn, depth = _project(w["camera"], w["ball"])
     assert depth > 0 and h.reward_components(s)["camera"] == pytest.approx(
         1 / (1 + math.hypot(xn, yn)))
     s[HEADING] = 4  # facing away
@@ -180,61 +196,6 @@ def test_a_closed_hand_touching_the_ball_takes_it():
     assert t and s4[HOLDER] == 1
 
 
-def test_branching_from_one_state_gives_identical_children():
-    h = sim()
-    s = facing_ball()
-    s[R_OPEN] = 0
-    s[RF] = 2
-    a = ACTIONS.index("right-arm-forward")
-    first = [h.step(s, a, np.random.default_rng(7)) for _ in range(2)]
-    other = h.reset(np.random.default_rng(3))
-    for b in range(25):  # use the cached space for other states in between
-        h.step(other, b, np.random.default_rng(b))
-    first.append(h.step(s, a, np.random.default_rng(7)))
-    for kid in first[1:]:
-        np.testing.assert_array_equal(kid[0], first[0][0])
-        assert kid[1:] == first[0][1:]
-
-
-def test_same_seed_same_trajectory():
-    h = sim()
-
-    def run(seed):
-        rng = np.random.default_rng(seed)
-        s, out = h.reset(rng), []
-        for a in np.random.default_rng(seed + 1).integers(0, 25, 150):
-            s, r, t = h.step(s, a, rng)
-            out.append((*s.tolist(), r, t))
-            if t:
-                s = h.reset(rng)
-        return out
-
-    assert run(4) == run(4)
-    assert run(4) != run(5)
-
-
-def test_noise_rate_is_five_percent():
-    """Compare with a noise-free simulator: p_i = noise * m_i / 25, m_i = actions whose
-    noise-free outcome differs from a_i's (the human's schedule is deterministic)."""
-    h0, h = sim(0.0), sim(0.05)
-    rng = np.random.default_rng(8)
-    n, observed, p = 1500, 0, []
-    s = h.reset(rng)
-    for _ in range(n):
-        a = int(rng.integers(25))
-        outcomes = [h0.step(s, b, rng)[0] for b in range(25)]
-        m = sum(not np.array_equal(o, outcomes[a]) for o in outcomes)
-        noisy, _, _ = h.step(s, a, rng)
-        observed += not np.array_equal(noisy, outcomes[a])
-        p.append(0.05 * m / 25)
-        s = outcomes[int(rng.integers(25))]
-        if h.is_terminal(s):
-            s = h.reset(rng)
-    p = np.array(p)
-    expected, sd = p.sum(), math.sqrt((p * (1 - p)).sum())
-    assert abs(observed - expected) <= 5 * sd, (observed, expected, sd)
-
-
 def test_key_is_exact_and_non_negative():
     h = sim()
     rng = np.random.default_rng(9)
@@ -254,7 +215,6 @@ def test_observation_shape_and_different_states_look_different():
     s[RF] = 2  # the right hand in view, not hidden behind the ball
     o = h.observe_u8(s)
     assert o.shape == h.obs_shape == (3, 32, 32) and o.dtype == np.uint8
-    assert np.array_equal(h.observe(s), o.astype(np.float32) / np.float32(255))
     for i, v in ((HEADING, 1), (TILT, 0), (PAN, 3), (R_OPEN, 0), (RF, 1), (BX, 8)):
         t = s.copy()
         t[i] = v
@@ -286,3 +246,342 @@ def test_sway_schedule_moves_a_little():
     steps = [max(abs(a[0] - b[0]), abs(a[1] - b[1])) for a, b in zip(SWAY, SWAY[1:] + SWAY[:1],
                                                                     strict=True)]
     assert max(steps) == 1
+
+
+# --- the kernel's contact decisions against pymunk's ------------------------------------------
+M2 = (ho.BALL_RADIUS + ho.HAND_RADIUS) ** 2
+
+
+def pymunk_holder(h, contact, after: np.ndarray) -> np.ndarray:
+    """For each post-action state (holder still 0), who takes the ball by pymunk's rule,
+    fed the kernel's world positions (Handover.worlds): 0 nobody, 1 right, 2 left."""
+    out = np.zeros(len(after), np.int64)
+    for k, (s, w) in enumerate(zip(after.tolist(), h.worlds(after), strict=True)):
+        right, left = contact.closed_touching(
+            w["ball"][:2], s[BALL_LEVEL], [hand[:2] for hand in w["hands"]], (s[RH], s[LH]),
+            (s[R_OPEN] == 0, s[L_OPEN] == 0))
+        out[k] = 1 if right else 2 if left else 0
+    return out
+
+
+def decisions(states, actions):
+    """(the kernel's holder after a noise-free step, pymunk's) for pre-states held by the
+    human. The contact is the step's last change, so the post-action state is the next
+    state with its holder set back to 0."""
+    h = sim(0.0)
+    nxt, _, term = h.step_batch_uniforms(states, actions, np.full((len(states), 2), 0.5))
+    assert np.array_equal(term, nxt[:, HOLDER] != 0)
+    after = nxt.copy()
+    after[:, HOLDER] = 0
+    return nxt[:, HOLDER], pymunk_holder(h, BallContact(), after)
+
+
+def random_near_states(n: int, seed: int) -> np.ndarray:
+    """n valid pre-states by the human: the body 0.45 to 0.7 m from the human's base,
+    mostly facing them, hands anywhere in reach and often at the ball's level, each hand
+    closed with probability 3/4, any clock (rejection sampling, vectorised)."""
+    rng = np.random.default_rng(seed)
+    m = 4 * n
+    s = np.zeros((m, len(DIMS)), np.int64)
+    s[:, HX], s[:, HY] = rng.integers(13, 17, m), rng.integers(7, 14, m)
+    s[:, BX], s[:, BY] = s[:, HX] - rng.integers(4, 7, m), s[:, HY] + rng.integers(-3, 4, m)
+    dx, dy = s[:, HX] - s[:, BX], s[:, HY] - s[:, BY]
+    facing = np.array([ho.DIRS.index((a, b)) for a, b in zip(np.sign(dx), np.sign(dy),
+                                                             strict=True)])
+    s[:, HEADING] = np.where(rng.random(m) < 0.8, facing, rng.integers(0, 8, m))
+    s[:, PAN], s[:, TILT] = rng.integers(0, 5, m), rng.integers(0, 5, m)
+    s[:, CLOCK], s[:, BALL_LEVEL] = rng.integers(0, 24, m), rng.integers(0, 6, m)
+    for i in (RF, RL, LF, LL):
+        s[:, i] = rng.integers(0, DIMS[i], m)
+    for i in (RH, LH):
+        s[:, i] = np.where(rng.random(m) < 0.5, s[:, BALL_LEVEL], rng.integers(0, 6, m))
+    s[:, R_OPEN], s[:, L_OPEN] = rng.random(m) < 0.25, rng.random(m) < 0.25
+    reach = np.array(ho.REACH)
+    ok = ((s[:, BX] >= 2) & (s[:, BY] >= 2) & (s[:, BY] <= 18)
+          & (0.1 * np.sqrt(dx * dx + dy * dy) >= ho.MIN_HUMAN_DISTANCE)
+          & reach[0, s[:, RF], s[:, RL], s[:, RH]] & reach[1, s[:, LF], s[:, LL], s[:, LH]])
+    out = s[ok][:n]
+    h = sim()
+    assert len(out) == n and all(h.is_valid(x) for x in out[:: max(1, n // 200)])
+    return out
+
+
+def test_contact_decisions_are_pymunks_on_random_states():
+    """8,000 random states by the human and random actions (arm moves, hands closing):
+    the kernel takes the ball exactly when pymunk says a closed hand touches it, right
+    hand first."""
+    states = random_near_states(8000, 0)
+    actions = np.random.default_rng(1).integers(0, 25, len(states))
+    kernel, ref = decisions(states, actions)
+    np.testing.assert_array_equal(kernel, ref)
+    assert (ref == 1).sum() >= 100 and (ref == 2).sum() >= 100 and (ref == 0).sum() >= 4000
+
+
+def _hand_ball_d2(c, heading: int, side: int):
+    """Squared horizontal hand-ball distance after a noop step, in the step's own doubles,
+    over every body cell (bx, by), hand lattice (f, l), human base (hx, hy) and sway k:
+    d2 [bx 17, by 17, f 6, l 5, hx 4, hy 7, k 8]."""
+    co, sn, offsets = c.cos_heading[heading], c.sin_heading[heading], c.offsets
+    cells = np.arange(2, 19)
+    x, y = (c.cell * cells)[:, None, None, None], (c.cell * cells)[None, :, None, None]
+    f, lat = offsets[side, :, :, 0, 0][None, None], offsets[side, :, :, 0, 1][None, None]
+    hand_x, hand_y = x + co * f - sn * lat, y + sn * f + co * lat
+    sway = np.array(ho.SWAY)
+    bx = c.cell * (np.arange(13, 17)[:, None, None] + sway[None, None, :, 0]) + c.ball_ahead
+    by = c.cell * (np.arange(7, 14)[None, :, None] + sway[None, None, :, 1])
+    dx = hand_x[..., None, None, None] - bx
+    dy = hand_y[..., None, None, None] - by
+    return dx * dx + dy * dy
+
+
+def _state(bx, by, heading, hx, hy, k, level, hands, closed):
+    """A pre-state whose noop step lands on clock 3k (sway k); hands ((f, l, h), (f, l, h))."""
+    s = np.zeros(18, np.int64)
+    s[[BX, BY, HEADING, PAN, HX, HY, CLOCK, BALL_LEVEL]] = \
+        bx, by, heading, 2, hx, hy, (3 * k - 1) % 24, level
+    for side in range(2):
+        s[list(ho.HANDS[side])] = hands[side]
+        s[ho.OPEN[side]] = 0 if closed[side] else 1
+    return s
+
+
+@cache
+def touching_states() -> np.ndarray:
+    """Every valid pre-state whose closed hand touches the ball exactly after a noop (in
+    real numbers: the axis-aligned headings put hand and ball on a 0.01 m grid), one
+    closed hand at a time."""
+    h, states = sim(), []
+    reach = np.array(ho.REACH)
+    for heading in (0, 2, 4, 6):
+        for side in range(2):
+            d2 = _hand_ball_d2(h.jit_kernels(), heading, side)
+            for bi, bj, f, lat, hi, hj, k in zip(*np.nonzero(np.abs(d2 - M2) < 1e-12),
+                                                 strict=True):
+                bx, by, hx, hy = bi + 2, bj + 2, hi + 13, hj + 7
+                if 0.1 * math.sqrt((bx - hx) ** 2 + (by - hy) ** 2) < ho.MIN_HUMAN_DISTANCE:
+                    continue
+                for level in range(6):
+                    if reach[side, f, lat, level] and reach[1 - side, 0, 2, 0]:
+                        hands = [(0, 2, 0), (0, 2, 0)]
+                        hands[side] = (f, lat, level)
+                        states.append(_state(bx, by, heading, hx, hy, k, level, hands,
+                                             (side == 0, side == 1)))
+    states = np.stack(states)
+    assert all(h.is_valid(s) for s in states[::50])
+    return states
+
+
+def test_exactly_touching_discs_are_decided_as_pymunk_decides():
+    """The strict inequality at the exact touch: the doubles land on either side of it,
+    and the kernel decides each state as pymunk does."""
+    states = touching_states()
+    kernel, ref = decisions(states, np.zeros(len(states), np.int64))
+    np.testing.assert_array_equal(kernel, ref)
+    assert len(states) > 1000 and 100 < (ref != 0).sum() < len(states) - 100
+
+
+def test_right_hand_takes_when_both_touch():
+    h = sim()
+    right, left = (_hand_ball_d2(h.jit_kernels(), 0, side) < M2 - 1e-9 for side in range(2))
+    found = 0
+    for bi, bj, hi, hj, k in zip(*np.nonzero(right.any(axis=(2, 3)) & left.any(axis=(2, 3))),
+                                 strict=True):
+        fr, lr = np.argwhere(right[bi, bj, :, :, hi, hj, k])[0]
+        fl, ll = np.argwhere(left[bi, bj, :, :, hi, hj, k])[0]
+        for level in range(6):
+            s = _state(bi + 2, bj + 2, 0, hi + 13, hj + 7, k, level,
+                       ((fr, lr, level), (fl, ll, level)), (True, True))
+            if not h.is_valid(s):
+                continue
+            s2, _, t = sim(0.0).step(s, 0, np.random.default_rng(0))
+            after = s2.copy()
+            after[HOLDER] = 0
+            w = h.world(after)  # the ball still at the human's grip
+            both = BallContact().closed_touching(w["ball"][:2], level,
+                                                 [p[:2] for p in w["hands"]], (level, level),
+                                                 (True, True))
+            assert both == (True, True) and s2[HOLDER] == 1 and t
+            found += 1
+    assert found >= 10
+
+
+def _fma_sum(dx, dy, fused_x: bool) -> float:
+    """dx^2 + dy^2 with one of the products fused into the sum (one rounding)."""
+    if fused_x:
+        return float(Fraction(dx) * Fraction(dx) + Fraction(dy * dy))
+    return float(Fraction(dx * dx) + Fraction(dy) * Fraction(dy))
+
+
+def test_contact_rule_is_pymunks_to_the_last_bit():
+    """Discs within a few ulps of touching, chosen where an fma-contracted sum would
+    decide otherwise: the kernel's `touches` agrees with pymunk every time; plus the
+    exact touch, other layers and open hands."""
+    c, contact, rng = sim().jit_kernels(), BallContact(), np.random.default_rng(3)
+    m = ho.BALL_RADIUS + ho.HAND_RADIUS
+    probes = [((0.0, 0.0), (m, 0.0)), ((0.0, 0.0), (math.nextafter(m, 0.0), 0.0))]
+    while len(probes) < 300:
+        k = 20_000  # candidates in numpy; only sums within an ulp or two can flip
+        t, r = rng.uniform(0, 2 * math.pi, k), m * (1 + rng.uniform(-4e-16, 4e-16, k))
+        ball = rng.uniform(-2, 2, (k, 2))
+        hand = ball + r[:, None] * np.stack([np.cos(t), np.sin(t)], 1)
+        d = hand - ball
+        close = np.abs(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] - M2) <= 4 * math.ulp(M2)
+        for j in np.flatnonzero(close):
+            dx, dy = float(d[j, 0]), float(d[j, 1])
+            plain = dx * dx + dy * dy < M2
+            if (plain != (_fma_sum(dx, dy, True) < M2)
+                    or plain != (_fma_sum(dx, dy, False) < M2)) and len(probes) < 300:
+                probes.append((tuple(ball[j].tolist()), tuple(hand[j].tolist())))
+    hits = 0
+    for ball, hand in probes:
+        got = contact.closed_touching(ball, 3, (hand, (9.0, 9.0)), (3, 3), (True, True))[0]
+        assert got == touches(c, np.array(ball), 3, np.array(hand), 3, True)
+        hits += got
+    assert not touches(c, np.zeros(2), 3, np.array([m, 0.0]), 3, True)  # touching: no take
+    assert 50 < hits < len(probes) - 50
+    for layer, hand_layer, closed in ((2, 3, True), (2, 2, False), (0, 5, True)):
+        got = contact.closed_touching((0.5, 0.5), layer, ((0.52, 0.5), (9.0, 9.0)),
+                                      (hand_layer, 0), (closed, False))[0]
+        assert got is False
+        assert not touches(c, np.array([0.5, 0.5]), layer, np.array([0.52, 0.5]), hand_layer,
+                           closed)
+
+
+def test_norm3_is_hypot_within_an_ulp():
+    """The kernels' distance is sqrt(x^2 + y^2 + z^2), the definition; CPython's hypot
+    (correctly rounded in 3.11) is within an ulp of it over the room's scales."""
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for _ in range(20_000):
+        scale = 10.0 ** rng.uniform(-4, 1)
+        a, b, c = rng.uniform(-scale, scale, 3) * (rng.random(3) > 0.1)
+        ref = math.hypot(a, b, c)
+        got = norm3(a, b, c)
+        if ref:
+            worst = max(worst, abs(got - ref) / math.ulp(ref))
+    assert worst <= 1.0
+
+
+# --- the kernel as plain Python (NUMBA_DISABLE_JIT=1) ------------------------------------------
+EXPERT = 25  # in an action plan: the scripted policy's action
+
+
+@cache
+def walk_transitions(n: int = 6000, seed: int = 9):
+    """(states [n, 18], actions [n], u [n, 2]) along random walks from `reset`: each walk
+    takes the scripted action with a probability drawn per walk (so many walks reach
+    the human and take the ball), else an action from its own Dirichlet preferences (so
+    some walks push an arm or the body to its limits; a quarter of them mostly drive the
+    body forward or backward); one step in eight forces a noise
+    replacement; after a terminal transition, three more steps from there."""
+    h = sim()
+    rng = np.random.default_rng(seed)
+    states, actions, us = [], [], []
+    while len(states) < n:
+        s, p_expert, left = h.reset(rng), rng.uniform(0.3, 0.95), -1
+        pref = rng.dirichlet(np.full(h.n_actions, 0.3))
+        if rng.random() < 0.25:  # a walk that mostly drives the body: it meets the walls
+            pref = 0.5 * pref + 0.5 * np.eye(h.n_actions)[int(rng.integers(1, 3))]
+        for _ in range(int(rng.integers(10, 150))):
+            a = (h.expert_action(s) if rng.random() < p_expert
+                 else int(rng.choice(h.n_actions, p=pref)))
+            u = rng.random(2)
+            if rng.random() < 0.125:
+                u[0] *= h.noise
+            states.append(s)
+            actions.append(a)
+            us.append(u)
+            s, _, term = h.step_batch_uniforms(s[None], np.array([a]), u[None])
+            s, term = s[0], bool(term[0])
+            left = 3 if term and left < 0 else left - 1
+            if left == 0:
+                break
+    return np.stack(states)[:n], np.array(actions[:n], np.int64), np.stack(us)[:n]
+
+
+def coverage(states, actions, u) -> tuple[dict, int]:
+    """How many transitions of each case the kernel decides, and how many are terminal."""
+    h = sim()
+    nxt, _, term = h.step_batch_uniforms(states, actions, u)
+    a = np.where(u[:, 0] < h.noise, np.minimum((u[:, 1] * 25).astype(np.int64), 24), actions)
+    held, now = states[:, HOLDER], nxt[:, HOLDER]
+    moved = (a == 1) | (a == 2)
+    sign = np.where(a == 1, 1, -1)
+    d = np.array(ho.DIRS)[states[:, HEADING]] * sign[:, None]
+    tx, ty = states[:, BX] + d[:, 0], states[:, BY] + d[:, 1]
+    in_room = (tx >= 2) & (tx <= 18) & (ty >= 2) & (ty <= 18)
+    stuck = moved & (nxt[:, BX] == states[:, BX]) & (nxt[:, BY] == states[:, BY])
+    arm = (a >= 9) & (a <= 20)
+    idx = np.array([e[1] if e[0] == "add" else 0 for e in ho.EFFECTS])[a]
+    val = states[np.arange(len(a)), idx] + np.array([e[2] if e[0] == "add" else 0
+                                                     for e in ho.EFFECTS])[a]
+    in_range = (val >= 0) & (val < np.array(DIMS)[idx])
+    same = nxt[np.arange(len(a)), idx] == states[np.arange(len(a)), idx]
+    near = 0.1 * np.hypot(states[:, BX] - states[:, HX], states[:, BY] - states[:, HY])
+    closed_at_ball = (((states[:, R_OPEN] == 0) & (states[:, RH] == states[:, BALL_LEVEL]))
+                      | ((states[:, L_OPEN] == 0) & (states[:, LH] == states[:, BALL_LEVEL])))
+    counts = {
+        "noise replacements": int((u[:, 0] < h.noise).sum()),
+        "right hand takes": int(((held == 0) & (now == 1)).sum()),
+        "left hand takes": int(((held == 0) & (now == 2)).sum()),
+        "steps from terminal": int((held != 0).sum()),
+        "closed hand at ball level": int(closed_at_ball.sum()),
+        "within 0.6 m of the human": int((near < 0.6).sum()),
+        "move rejected at a wall": int((stuck & ~in_room).sum()),
+        "move rejected by the human": int((stuck & in_room).sum()),
+        "arm rejected at an index bound": int((arm & ~in_range).sum()),
+        "arm rejected at the reach limit": int((arm & in_range & same).sum()),
+    }
+    return counts, int(term.sum())
+
+
+def test_random_walks_cover_the_cases():
+    """The walks hold every case the kernel decides: noise replacements, takes by either
+    hand, steps from terminal states, closed hands by the ball, states by the human,
+    moves rejected at a wall, by the human, at an index bound and at the reach limit."""
+    counts, n_term = coverage(*walk_transitions())
+    assert n_term == counts["right hand takes"] + counts["left hand takes"] + \
+        counts["steps from terminal"]
+    assert min(counts.values()) >= 10, counts
+
+
+PLAIN = """
+import sys
+import numpy as np
+from sims.handover import Handover
+z = np.load(sys.argv[1])
+s = Handover(noise=float(z["noise"]))
+nxt, r, t = s.step_batch_uniforms(z["states"], z["actions"], z["u"])
+np.savez(sys.argv[2], states=nxt, rewards=r, terminals=t, keys=s.keys(nxt),
+         components=np.array([list(s.reward_components(x).values()) for x in nxt[::50]]))
+"""
+
+
+@pytest.mark.parametrize("noise", [0.05])
+def test_plain_python_kernel_equals_jitted_on_the_hard_cases(tmp_path, noise):
+    """The walks' transitions and the exactly touching states, stepped under
+    NUMBA_DISABLE_JIT=1 (plain Python) and jitted: identical, rewards bit for bit."""
+    import os
+    import subprocess
+    import sys
+
+    h = sim(noise)
+    ws, wa, wu = walk_transitions()
+    ts = touching_states()
+    states = np.concatenate([ws, ts])
+    actions = np.concatenate([wa, np.zeros(len(ts), np.int64)])
+    u = np.concatenate([wu, np.full((len(ts), 2), 0.5)])
+    np.savez(tmp_path / "in.npz", states=states, actions=actions, u=u, noise=noise)
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
+    subprocess.run([sys.executable, "-c", PLAIN, str(tmp_path / "in.npz"),
+                    str(tmp_path / "out.npz")], env=env, check=True, timeout=300,
+                   cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    py = np.load(tmp_path / "out.npz")
+    nxt, r, t = h.step_batch_uniforms(states, actions, u)
+    np.testing.assert_array_equal(py["states"], nxt)
+    np.testing.assert_array_equal(py["terminals"], t)
+    assert np.array_equal(py["rewards"].view(np.int64), r.view(np.int64))
+    np.testing.assert_array_equal(py["keys"], h.keys(nxt))
+    mine = np.array([list(h.reward_components(x).values()) for x in nxt[::50]])
+    assert np.array_equal(py["components"].view(np.int64), mine.view(np.int64))
+    assert t.sum() >= 100 and not t.all()

@@ -28,6 +28,9 @@ from refdop.experiment.harness import Run, make_sim
 
 SEEDS = range(5)
 
+#: several minutes of nav runs: outside the suite's budget
+pytestmark = pytest.mark.benchmark
+
 
 def _run(algo: str, seed: int) -> dict:
     c = cfg.preset("nav")

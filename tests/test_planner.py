@@ -1,6 +1,6 @@
 """Planner evaluation (Sec. 4.1, 'the cumulative reward obtained during executions'):
-the jitted planner equals the Python search, JIT parity, determinism, and the
-training run is untouched by it."""
+a planner decision is the training search on a fresh tree, its statistics add up, it
+never touches the training run, and it is deterministic and the same without JIT."""
 
 import json
 import os
@@ -9,86 +9,95 @@ import sys
 
 import numpy as np
 import pytest
-from searchcase import params_of
+from searchcase import PLANS, Q_KINDS, dump, params_of
 
 import sims
 from refdop import config as cfg
-from refdop.agent.planner import FastSearchPlanner, SearchPlanner, root_action
-from refdop.agent.policy import EpsilonGreedy
-from refdop.experiment.harness import run_algorithm
+from refdop.agent.planner import GreedyPlanner, SearchPlanner
+from refdop.experiment.harness import Run, run_algorithm
+from refdop.search import QRows, Search
 from refdop.search import tree as T
-from refdop.search.sim_kernels import planning_kernels
-from refdop.search.uct import Search
 from sims.nav import Nav
 
 HERE = os.path.dirname(__file__)
+ROOT = os.path.dirname(HERE)
 TINY = cfg.with_overrides(cfg.preset("nav"), ["iterations=2", "T=3", "eval_episodes=4",
                                               "eval_horizon=5", "eval_descents=3"])
 
 
-def distinct_q(sim):
-    """A stand-in Q with no ties within a row, so that no search depends on a tie-break."""
-    def q(states):
-        keys = sim.keys(states).astype(np.float64)
-        return np.sin(keys[:, None] * 0.0137 + np.arange(sim.n_actions)[None, :] * 1.3)
-    return q
+class GivenUniforms:
+    """Stands in for Search.run's rng: hands out the planner's block of uniforms."""
+
+    def __init__(self, U):
+        self.U = U
+
+    def random(self, shape):
+        assert tuple(shape) == self.U.shape
+        return self.U
 
 
-class Greedy:
-    """pi(s) = argmax_a q(s, a), as QPolicy on a stand-in q."""
-
-    def __init__(self, q):
-        self.q = q
-
-    def act(self, states, rng):
-        return np.argmax(self.q(states), axis=1).astype(np.int64)
-
-
-@pytest.mark.parametrize("task", ["nav", "fetch", "handover"])
-def test_jitted_planner_builds_the_python_search_tree(task):
-    """No noise, offset Eq. 2, distinct Q, greedy roll-outs: nothing depends on a random
-    draw, so both planners must take the same actions with the same tree statistics."""
-    sim = sims.make(task, noise=0.0)
-    q = distinct_q(sim)
-    params = params_of(H=3, M=2, rollout_cap=4, descents=6, eps_mode="offset", eps_A=0.1,
-                       noise=0.0)
+@pytest.mark.parametrize("task", sorted(sims.TASKS))
+@pytest.mark.parametrize("rule, rollout, q, root", [
+    ("admissible", "q", "ties", "mean"), ("admissible", "random", "distinct", "visits"),
+    ("all", "random", None, "mean"), ("one-random", "random", None, "visits")])
+def test_a_decision_is_the_training_search_on_a_fresh_tree(task, rule, rollout, q, root):
+    """The planner speculates on missing Q rows and reruns (kernel docstring); the
+    training search stops and resumes. With the same uniforms both build the same tree:
+    the same root action, explored states and simulator calls."""
+    sim = sims.make(task, noise=0.1)
+    params = params_of(H=3, M=2, rollout_cap=3, descents=4, eps_mode="probability")
+    q_fn = Q_KINDS[q](sim) if q else None
+    planner = SearchPlanner(sim, rule, params, q_fn, 0.6, rollout, root=root)
     rng = np.random.default_rng(0)
-    states = np.stack([sim.reset(rng) for _ in range(6)])
-    fast = FastSearchPlanner(sim, planning_kernels(sim), "admissible", params, q, 0.5, 0.0)
-    fast_actions = fast.act(states, np.random.default_rng(1))
-    slow_actions, explored, calls = [], 0, 0
-    for s in states:
-        search = Search(sim, "admissible", params)
-        search.run(s, 0.5, np.random.default_rng(2), q_fn=q,
-                   rollout_policy=EpsilonGreedy(Greedy(q), 0.0, sim.n_actions).act)
-        slow_actions.append(root_action(search.tree, search.tree.find(sim.key(s)), "mean"))
-        explored += search.explored.total
+    states = np.stack([sim.reset(rng) for _ in range(3)])
+    actions = planner.act(states, np.random.default_rng(1))
+    U = np.random.default_rng(1).random((len(states), *planner.shape))
+    explored = calls = 0
+    for k, s in enumerate(states):
+        search = Search(sim, rule, params)
+        rows = QRows(q_fn, sim.n_actions, sim) if q_fn else None
+        search.run(s, 0.6, GivenUniforms(U[k:k + 1]), q=rows, rollout=rollout)
+        n = search.tree.find(sim.key(s))
+        a = T.root_action(search.tree.eta[n], search.tree.edge_value_sum[n],
+                          {"mean": 0, "visits": 1}[root])
+        assert a >= 0 and actions[k] == a
+        explored += search.tree.n_nodes
         calls += search.sim_calls
-    assert fast_actions.tolist() == slow_actions
-    assert (fast.states_explored, fast.sim_calls) == (explored, calls)
+    assert (planner.decisions, planner.states_explored, planner.sim_calls) == (3, explored,
+                                                                                calls)
 
 
-def test_jitted_planner_visit_counts_add_up():
+def test_visit_counts_add_up_and_a_terminal_root_falls_back():
     sim = Nav()
-    fast = FastSearchPlanner(sim, planning_kernels(sim), "all", params_of(descents=5), None,
-                             0.5, 0.1)
+    planner = SearchPlanner(sim, "all", params_of(descents=5), None, 0.5, "random")
     rng = np.random.default_rng(0)
-    fast.act(np.stack([sim.reset(rng) for _ in range(3)]), rng)
-    node_key, _, visits, _, terms, child, eta = fast.tree[:7]
-    n = int((node_key >= 0).sum())  # the last decision's nodes
-    assert np.array_equal(visits[:n], eta[:n].sum(1) + terms[:n])
-    assert np.all((eta[:n] > 0) <= (child[:n] != T.UNEXPANDED))
+    planner.act(np.stack([sim.reset(rng) for _ in range(3)]), rng)
+    tr, n = planner.tree, planner.tree.n_nodes  # the last decision's tree
+    assert n > 1
+    assert np.array_equal(tr.node_visits[:n], tr.eta[:n].sum(1) + tr.node_terminations[:n])
+    assert np.all((tr.eta[:n] > 0) <= (tr.child[:n] != T.UNEXPANDED))
+    goal = np.array([[15, 12, 3, 15, 12, 3]])
+    calls = planner.sim_calls
+    a = planner.act(goal, np.random.default_rng(5))
+    fallback = np.random.default_rng(5)
+    fallback.random((1, *planner.shape))
+    assert a.tolist() == fallback.integers(0, sim.n_actions, 1).tolist()  # nothing to search
+    assert planner.sim_calls == calls
 
 
-def test_root_action_rules():
-    tree = T.Tree(4, 2)
-    tree.nodes_for(np.array([7]), 0, np.array([False]))
-    tree.eta[0] = [0, 3, 5, 5]
-    tree.edge_value_sum[0] = [9.0, 6.0, 5.0, 7.5]  # means: -, 2.0, 1.0, 1.5
-    assert root_action(tree, 0, "mean") == 1
-    assert root_action(tree, 0, "visits") == 3  # most visited, tie broken by the mean
-    tree.eta[0] = 0
-    assert root_action(tree, 0, "mean") == -1
+def test_the_planner_reads_the_training_tree_and_leaves_it_alone():
+    """vanilla-UCT's planner rolls out greedily in the training tree ('tree'), read only."""
+    run = Run(Nav(), TINY, 0, "vanilla-uct")
+    next(run.iterations())
+    algo = run.algorithm
+    before = algo.search.tree.arrays()
+    planner = algo.planner(1)
+    assert isinstance(planner, SearchPlanner) and planner.policy_tree is algo.search.tree
+    rng = np.random.default_rng(0)
+    planner.act(np.stack([Nav().reset(rng) for _ in range(3)]), rng)
+    after = algo.search.tree.arrays()
+    for k in before:
+        assert np.array_equal(before[k], after[k], equal_nan=True), k
 
 
 @pytest.mark.parametrize("algo", ["dop", "vanilla-uct", "random-uct"])
@@ -96,11 +105,15 @@ def test_planner_leaves_training_unchanged_and_is_deterministic(algo):
     on = run_algorithm(Nav(), TINY, 1, algo)
     again = run_algorithm(Nav(), TINY, 1, algo)
     off = run_algorithm(Nav(), cfg.with_overrides(TINY, ["eval_planner=false"]), 1, algo)
-    heads = ("reward", "reward_std", "success", "episode_rewards")
+    # the headline evaluation is the planner's when it runs, and Q* is compared on the
+    # states its episodes visited: all else is training's and must not move
+    heads = ("reward", "reward_std", "success", "episode_rewards", "gap_closed")
     for a, b, c in zip(on.records, again.records, off.records, strict=True):
         assert json.dumps(a.metrics, sort_keys=True) == json.dumps(b.metrics, sort_keys=True)
         for k, v in c.metrics.items():
-            if not k.startswith("planner") and k not in heads:
+            evaluated = k.startswith("planner") or k in heads or (
+                k.startswith("exact_") and k.endswith("_eval"))
+            if not evaluated:
                 assert a.metrics[k] == v, k
         assert c.metrics["planner_reward"] is None
         assert c.metrics["reward"] == c.metrics["policy_reward"]
@@ -108,43 +121,40 @@ def test_planner_leaves_training_unchanged_and_is_deterministic(algo):
         assert a.metrics["planner_states"] >= 1 and a.metrics["planner_sim_calls"] >= 1
 
 
-def test_python_planner_serves_simulators_without_kernels():
-    """The image key (no jitted identity) takes the Python search planner."""
-    from refdop.experiment.harness import Run
-
-    c = cfg.with_overrides(TINY, ["key=image"])
-    run = Run(Nav(), c, 0, "dop")
-    recs = list(run.iterations())
-    assert isinstance(run.algorithm.planner(2), SearchPlanner)
-    assert recs[-1].metrics["planner_reward"] is not None
-
-
-CASE = """
-import numpy as np, sys
-sys.path.insert(0, {here!r})
-from searchcase import params_of
-from refdop.agent.planner import FastSearchPlanner
-from refdop.search.sim_kernels import planning_kernels
-from sims.nav import Nav
-sim = Nav()
-out = []
-for rule in ("admissible", "all", "one-random"):
-    q = (lambda s: np.cos(sim.keys(s)[:, None] * 0.01 + np.arange(125)[None, :])) \\
-        if rule == "admissible" else None
-    p = FastSearchPlanner(sim, planning_kernels(sim), rule, params_of(H=2, M=1, rollout_cap=3,
-                          descents=2), q, 0.5, 0.2)
-    rng = np.random.default_rng(4)
-    a = p.act(np.stack([sim.reset(rng) for _ in range(3)]), rng)
-    out += a.tolist() + [p.states_explored, p.sim_calls]
-print(out)
-"""
+@pytest.mark.parametrize("algo", ["dop", "vanilla-uct"])
+def test_the_image_key_only_changes_how_states_are_counted(algo):
+    """config.key = 'image' counts explored states by Sec. 3.2's image comparison; the
+    tree, and so every decision, stays keyed by the exact state: every other metric of
+    the run is the same."""
+    exact = Run(Nav(), TINY, 0, algo)
+    image = Run(Nav(), cfg.with_overrides(TINY, ["key=image"]), 0, algo)
+    for a, b in zip(exact.iterations(), image.iterations(), strict=True):
+        assert a.metrics["planner_reward"] is not None
+        for k, v in a.metrics.items():
+            if not k.startswith("states_"):
+                assert b.metrics[k] == v, k
+    assert isinstance(image.algorithm.planner(2), SearchPlanner)
 
 
-def test_jitted_planner_equals_pure_python():
-    code = CASE.format(here=HERE)
-    env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
-    jit = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, timeout=240)
-    py = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                        check=True, timeout=240, env=env)
-    assert jit.stdout == py.stdout and jit.stdout.strip()
+def test_dqn_plans_with_its_greedy_policy():
+    run = Run(Nav(), cfg.with_overrides(TINY, ["iterations=1"]), 0, "dqn")
+    rec = next(run.iterations())
+    assert isinstance(run.algorithm.planner(1), GreedyPlanner)
+    assert rec.metrics["planner_reward"] == rec.metrics["policy_reward"]
+
+
+def test_jit_and_plain_python_plan_identically(tmp_path):
+    """Every planner workload of tests/searchcase.py (every task, every rule, Q rows
+    filled on demand and kept across two act calls), jitted and under
+    NUMBA_DISABLE_JIT=1: the same actions, explored states and simulator calls."""
+    jit, py = tmp_path / "jit.npz", tmp_path / "py.npz"
+    dump(jit, cases=[])
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1", "PYTHONPATH": os.pathsep.join([HERE, ROOT])}
+    subprocess.run([sys.executable, os.path.join(HERE, "searchcase.py"), str(py), "plans"],
+                   env=env, check=True, timeout=600, cwd=ROOT)
+    za, zb = np.load(jit), np.load(py)
+    assert sorted(za.files) == sorted(zb.files) == sorted(
+        f"{p.name}/{k}" for p in PLANS for k in ("actions", "counts"))
+    for k in za.files:
+        assert za[k].dtype == zb[k].dtype and np.array_equal(za[k], zb[k]), k
+    assert len({za[f"{p.name}/actions"].tobytes() for p in PLANS}) > len(PLANS) // 2

@@ -8,11 +8,11 @@ import pytest
 
 from refdop import algorithms
 from refdop import config as cfg
-from refdop.agent.policy import EpsilonGreedy, RandomPolicy
+from refdop.agent.policy import RandomPolicy
 from refdop.algorithms import qcp
 from refdop.algorithms.base import Keys
 from refdop.experiment.harness import run_algorithm
-from refdop.search import RULES, Search, SearchParams, Transitions
+from refdop.search import QRows, Search, SearchParams, Transitions
 from refdop.seeding import make_streams
 from sims.nav import Nav
 
@@ -96,12 +96,13 @@ def test_unseen_states_take_q0_and_policies_are_frozen():
     pi1 = learner.next_policy()
     q1 = pi1.q(batch.states)
     assert np.array_equal(pi1.act(batch.states), np.argmax(q1, axis=1))
-    plan_q, plan_policy = learner.planning()
+    plan_q, plan_rollout = learner.planning()
     learner.aggregate(batch)
     learner.update(2)  # moves the live table, not pi^1 nor the planner's copy
     assert not np.array_equal(learner.q_fn(batch.states), q1)
     assert np.array_equal(pi1.q(batch.states), q1) and np.array_equal(plan_q(batch.states), q1)
-    assert plan_policy is pi1
+    assert plan_rollout.kind == "q" and np.array_equal(plan_rollout.q_fn(batch.states), q1)
+    assert learner.rollout().kind == "q"  # pi^1 greedy in its frozen table
     greedy = qcp.QCPLearner(sim, cfg.Config(pi0="greedy"), qcp.QCPParams(), make_streams(0),
                             _keys(sim))
     assert np.array_equal(greedy.previous.act(unseen), [0, 0])  # all q0: lowest index
@@ -114,7 +115,7 @@ def test_search_gets_the_same_admissible_sets_as_dop_on_the_same_q():
     c = cfg.preset("nav")
     algo = algorithms.get("qcp").build(sim, c, qcp.QCPParams(), make_streams(0),
                                        Keys(sim.keys, sim.keys))
-    assert type(algo.search) is Search and algo.search.rule is RULES["admissible"]
+    assert type(algo.search) is Search and algo.search.rule == "admissible"
     learner = algo.learner
     rng = np.random.default_rng(2)
     for _ in range(3):  # a table with learned rows
@@ -128,12 +129,13 @@ def test_search_gets_the_same_admissible_sets_as_dop_on_the_same_q():
                          for k in sim.keys(states)])
 
     dop = Search(sim, "admissible", SearchParams.from_config(c), sim.keys, sim.keys)
-    rollout = EpsilonGreedy(RandomPolicy(sim.n_actions), 0.1, sim.n_actions).act
+    q_a = QRows(learner.q_fn, sim.n_actions, sim)
+    q_b = QRows(same_q, sim.n_actions, sim)
     starts = list(_transitions(sim, np.random.default_rng(5), 4).states)
     starts += [s for s in _transitions(sim, np.random.default_rng(2), 10).states[:3]]
     for k, s in enumerate(starts):  # seen and unseen start states
-        a = algo.search.run(s, 0.6, np.random.default_rng(k), learner.q_fn, rollout)
-        b = dop.run(s, 0.6, np.random.default_rng(k), same_q, rollout)
+        a = algo.search.run(s, 0.6, np.random.default_rng(k), q=q_a, rollout="q")
+        b = dop.run(s, 0.6, np.random.default_rng(k), q=q_b, rollout="q")
         assert np.array_equal(a.executed.actions, b.executed.actions)
     ta, tb = algo.search.tree.arrays(), dop.tree.arrays()
     assert ta.keys() == tb.keys()

@@ -139,8 +139,8 @@ def test_q_values_chunks_large_batches(monkeypatch):
     x = rng.random((11, 1, 6, 6))
     whole = net.q_values(x)
     monkeypatch.setattr(qnet_module, "INFER_CHUNK", 3)
-    # not bit for bit: BLAS picks its kernels by matrix size, so the chunking moves last bits
-    np.testing.assert_allclose(net.q_values(x), whole, rtol=0, atol=1e-12)
+    # bit for bit: a row of Q does not depend on its batch (refdop/nn/kernel.py)
+    np.testing.assert_array_equal(net.q_values(x), whole)
     np.testing.assert_allclose(whole, reference_forward(net.params, x, 1)[0], rtol=0, atol=1e-12)
     assert net.q_values(np.empty((0, 1, 6, 6))).shape == (0, 4)
 

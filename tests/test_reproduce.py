@@ -12,17 +12,14 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from refdop import algorithms
+from refdop.errors import RefdopError
 from refdop.reproduce import claims
 from refdop.reproduce.cli import main
 from refdop.reproduce.executors import LocalExecutor
-from refdop.reproduce.grid import PAPER_ALGOS, TASKS, Unit, make_grid
-from refdop.reproduce.stats import Series
+from refdop.reproduce.grid import TASKS, Unit, make_grid
 from refdop.reproduce.store import Store
 from refdop.reproduce.unit import run_unit
 
@@ -51,7 +48,7 @@ def runs_of(path):
 
 def expected_keys():
     registered = set(algorithms.names())
-    return {(t, a, s, 1) for t in TASKS for a in PAPER_ALGOS[t] if a in registered
+    return {(t, a, s, 1) for t in TASKS for a in algorithms.paper_algos(t) if a in registered
             for s in (0, 1)}
 
 
@@ -81,8 +78,12 @@ def test_mini_sweep_writes_every_run_figure_and_table():
     # every task table: one row per algorithm run, the required cells all numbers
     for t in TASKS:
         section = text.split(f"### {t} ")[1].split("###")[0].split("## The paper")[0]
-        table = [ln for ln in section.splitlines() if ln.startswith("| ")][1:]
-        ran = [a for a in PAPER_ALGOS[t] if a in algorithms.names()]
+        lines = section.splitlines()  # the first table: the final iteration's
+        first = next(k for k, ln in enumerate(lines) if ln.startswith("| "))
+        end = next((k for k in range(first, len(lines)) if not lines[k].startswith("|")),
+                   len(lines))
+        table = [ln for ln in lines[first:end] if ln.startswith("| ")][1:]
+        ran = [a for a in algorithms.paper_algos(t) if a in algorithms.names()]
         assert [c.split(" | ")[0].strip("| ") for c in table] == [algorithms.label(a)
                                                                  for a in ran]
         for line in table:
@@ -91,11 +92,12 @@ def test_mini_sweep_writes_every_run_figure_and_table():
             for cell in (planner, policy, states):
                 assert re.fullmatch(r"-?\d+(\.\d+)? ± \d+(\.\d+)?", cell), (t, line)
             assert re.fullmatch(r"\d+\.\d\d", ratio), (t, line)
-    claim_rows = [ln for ln in text.split("## The paper's claims")[1].splitlines()
+    summary = text.split("## The paper's claims")[1].split("### The parts")[0]
+    claim_rows = [ln for ln in summary.splitlines()
                   if ln.startswith("| nav") or ln.startswith("| fetch")
                   or ln.startswith("| handover")]
     assert len(claim_rows) == len(claims.CLAIMS)
-    verdicts = set(claims.VERDICTS.values())
+    verdicts = set(claims.VERDICTS)
     assert all(any(f"**{v}**" in r for v in verdicts) for r in claim_rows)
 
 
@@ -170,14 +172,13 @@ def test_scheduler_without_distributed_names_the_extra(monkeypatch, tmp_path, ca
     assert err.count("\n") == 1 and 'pip install -e ".[cluster]"' in err
 
 
-def test_paper_algorithms_not_registered_are_skipped_others_refused():
+def test_the_grid_runs_what_it_is_asked_and_refuses_an_unknown_algorithm():
     grid = make_grid(["handover"], ["dop", "qcp", "dqn"], seeds=1)
-    registered = set(algorithms.names())
-    assert grid.algos["handover"] == tuple(a for a in ("dop", "qcp", "dqn") if a in registered)
-    assert set(grid.skipped["handover"]) == {"qcp", "dqn"} - registered
+    assert grid.algos["handover"] == ("dop", "qcp", "dqn")
+    with pytest.raises(RefdopError, match="unknown algo 'nope'"):
+        make_grid(["nav"], ["dop", "nope"], seeds=1)
 
 
-# --- the unit of work and the store -----------------------------------------------------------
 def test_a_resumed_partial_run_appends_only_its_missing_lines(tmp_path):
     config = make_grid(["nav"], ["dop"], 1, sets=["T=2", "eval_episodes=2", "eval_horizon=3",
                                                   "eval_descents=1"], iterations=2).configs
@@ -222,59 +223,7 @@ def test_local_executor_retries_a_unit_whose_worker_died(tmp_path):
     assert sorted(o.error for o in got) == ["ValueError: bad unit 1", "ValueError: bad unit 2"]
 
 
-# --- the claims ---------------------------------------------------------------------------------
-def fake(algo, rewards, states, success=None):
-    """A Series of final-iteration numbers: rewards[seed] and states[seed], 1 iteration."""
-    r = np.asarray(rewards, float).reshape(-1, 1)
-    nan = np.full_like(r, np.nan)
-    succ = nan if success is None else np.asarray(success, float).reshape(-1, 1)
-    data = dict(reward=r, policy=r, states=np.asarray(states, float).reshape(-1, 1), new=nan,
-                floor=nan, planner_states=nan, planner_sim_calls=nan, success=succ)
-    return Series("nav", algo, tuple(range(len(r))), data, np.zeros(len(r)))
-
-
-def test_rules_on_hand_made_numbers():
-    a, b = fake("dop", [10, 12], [55, 55]), fake("vanilla-uct", [11, 13], [100, 100])
-    assert claims.comparable(a, b).level == 2  # |11 - 12| = 1 <= pooled std 1
-    assert claims.comparable(a, fake("x", [12, 14], [1, 1])).level == 1  # 2 <= 2 * 1
-    assert claims.comparable(a, fake("x", [15, 17], [1, 1])).level == 0
-    assert claims.fewer_by_about(a, b, 0.45).level == 2  # 45% fewer
-    assert claims.fewer_by_about(fake("d", [1], [20]), b, 0.45).level == 1  # 80%: fewer
-    assert claims.fewer_by_about(fake("d", [1], [120]), b, 0.45).level == 0
-    assert claims.more_by_about(fake("v", [1], [165]), b, 0.65).level == 2
-    assert claims.slightly_fewer(fake("q", [1], [90]), b).level == 2
-    assert claims.similar_states(fake("q", [1], [115]), b).level == 2
-    assert claims.similar_states(fake("q", [1], [170]), b).level == 0
-    assert claims.higher(b, a).level == 1 and claims.higher(a, b).level == 0
-    assert claims.fails_early(fake("dqn", [1, 1], [1, 1], success=[0.2, 0.4])).level == 2
-    assert claims.fails_early(fake("dqn", [1, 1], [1, 1], success=[0.9, 0.7])).level == 0
-
-
-def test_a_claim_whose_algorithms_did_not_run_is_not_tested():
-    v = claims.judge(claims.CLAIMS[1], {"dop": fake("dop", [1], [1])})
-    assert v.level is None and v.verdict == "not tested"
-    assert algorithms.label("qcp") in v.why
-
-
-means = st.floats(-100, 100, allow_nan=False)
-stds = st.floats(0, 10, allow_nan=False)
-
-
-@given(ma=means, mb=means, sa=stds, sb=stds)
-def test_comparable_is_symmetric_and_higher_antisymmetric(ma, mb, sa, sb):
-    a, b = fake("a", [ma - sa, ma + sa], [1, 1]), fake("b", [mb - sb, mb + sb], [1, 1])
-    assert claims.comparable(a, b).level == claims.comparable(b, a).level
-    if claims.higher(a, b).level > 0:
-        assert claims.higher(b, a).level == 0
-
-
-@given(st.lists(st.sampled_from([0, 1, 2]), min_size=1, max_size=5))
-def test_combine_is_reproduced_only_when_every_check_is(levels):
-    v = claims.combine(levels)
-    assert (v == 2) == all(x == 2 for x in levels)
-    assert (v == 0) == all(x == 0 for x in levels)
-
-
+# --- the claims (their rules: tests/test_claims.py) -------------------------------------------
 @pytest.mark.skipif(not os.path.exists(PAPER), reason="the paper's source is not beside the repo")
 def test_the_claims_quote_the_paper_verbatim():
     tex = " ".join(open(PAPER, encoding="utf-8").read().split())

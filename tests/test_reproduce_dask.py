@@ -23,6 +23,7 @@ def cluster():
         yield c
 
 
+@pytest.mark.benchmark
 def test_dask_sweep_gives_the_local_results(cluster, tmp_path):
     out = tmp_path / "dask"
     assert main([*MINI, "--scheduler", cluster.scheduler_address, "--out", str(out)]) == 0
@@ -45,6 +46,7 @@ def _busy_worker(client) -> tuple[str, str] | None:
     return None
 
 
+@pytest.mark.benchmark
 def test_a_killed_worker_loses_only_its_unit_which_is_retried(cluster, tmp_path):
     out = tmp_path / "killed"
     codes = []

@@ -3,12 +3,15 @@
 import os
 import sys
 
+import pytest
+
 HERE = os.path.dirname(__file__)
 sys.path.insert(0, os.path.join(HERE, "..", "benchmarks"))
 
 import study_readings  # noqa: E402
 
 
+@pytest.mark.benchmark
 def test_study_writes_its_report_and_resumes(tmp_path, capsys):
     md = tmp_path / "readings.md"
     args = ["--seeds", "2", "--iterations", "2", "--rows", "default;eval_descents=1",

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from toysims import Chain
 
 from refdop import algorithms
 from refdop import config as cfg
@@ -19,7 +20,6 @@ from refdop.algorithms.base import Keys
 from refdop.errors import RefdopError
 from refdop.experiment.harness import run_algorithm
 from refdop.seeding import make_streams
-from sims.base import Simulator
 from sims.nav import Nav
 
 HERE = os.path.dirname(__file__)
@@ -27,44 +27,6 @@ TINY = cfg.with_overrides(cfg.preset("nav"), [
     "iterations=2", "T=2", "eval_episodes=3", "eval_horizon=3", "eval_descents=2"])
 TINY_PARAMS = td.TDParams(td_episodes=2)
 
-
-
-class Chain(Simulator):
-    """States 0 .. n-1 in a row; every action moves one state right with reward
-    rewards[s]; state n-1 is terminal. Deterministic."""
-
-    name = "chain"
-
-    def __init__(self, rewards, n_actions=1):
-        self.rewards = tuple(rewards)
-        self.action_names = tuple(f"a{k}" for k in range(n_actions))
-        self.state_shape, self.state_dtype = (1,), np.dtype(np.int64)
-        self.obs_shape, self.noise = (1, 1, 1), 0.0
-
-    def reset(self, rng):
-        return np.zeros(1, np.int64)
-
-    def step(self, state, action, rng):
-        s = int(state[0])
-        return np.array([s + 1], np.int64), self.rewards[s], s + 1 == len(self.rewards)
-
-    def is_terminal(self, state):
-        return int(state[0]) == len(self.rewards)
-
-    def key(self, state):
-        return int(state[0])
-
-    def observe_u8(self, state):
-        return np.zeros(self.obs_shape, np.uint8)
-
-    def render_rgb(self, state):
-        return np.zeros((1, 1, 3), np.uint8)
-
-
-@pytest.fixture
-def chain_features(monkeypatch):
-    monkeypatch.setitem(F.FEATURES, "chain",
-                        lambda sim: F.OneHotFeatures.of([("s", 0, len(sim.rewards) + 1)]))
 
 
 def _step(w, e, rows, n_rows, s, a, r, s2, terminal, y, gamma=0.8, lam=0.5, alpha=0.1):
@@ -92,7 +54,7 @@ def test_td_error_and_traces_by_hand_on_a_3_state_chain():
 
 
 @pytest.mark.parametrize("terminal, w00, w11", [("mask", 0.536, 0.46), ("absorbing", 0.696, 0.86)])
-def test_one_episode_by_hand(chain_features, terminal, w00, w11):
+def test_one_episode_by_hand(terminal, w00, w11):
     """The same chain through SarsaLambda.episode: absorbing y_T = 1 / (1 - 0.8) = 5, so
     delta_2 = 4.6, w[0, 0] = 0.512 + 0.1 * 4.6 * 0.4 and w[1, 1] = 0.4 + 0.46."""
     sim = Chain([0.3, 1.0], n_actions=2)
@@ -108,7 +70,7 @@ def test_one_episode_by_hand(chain_features, terminal, w00, w11):
 
 
 @pytest.mark.parametrize("terminal", ["mask", "absorbing"])
-def test_values_converge_to_the_discounted_returns(chain_features, terminal):
+def test_values_converge_to_the_discounted_returns(terminal):
     """Q(k) = r_k + gamma Q(k+1) along a deterministic chain, Q(last) = y_T(r)."""
     rewards, gamma = [0.2, 0.4, 0.6, 1.0], 0.8
     c = cfg.Config(gamma=gamma, T=3, terminal=terminal, noise=0.0)
@@ -137,8 +99,8 @@ def test_epsilon_greedy_draws():
 
 def test_jitted_and_py_func_kernels_agree_exactly():
     rng = np.random.default_rng(4)
-    f = F.nav_features(None)
     sim = Nav()
+    f = F.features_for(sim)
     states = np.stack([sim.reset(rng) for _ in range(6)])
     w0, out = rng.standard_normal((125, f.n_features)), []
     for step in (td.sarsa_step, td.sarsa_step.py_func):
@@ -168,22 +130,18 @@ def test_nav_features_by_hand():
     assert f.dense(s).sum() == 3 and f.dense(s)[0, [9, 24, 43]].all()
 
 
-def test_feature_sizes_of_fetch_and_handover():
+def test_feature_sizes_of_fetch_and_handover(task_sims):
     from sims import fetch, handover
 
-    class Named:
-        def __init__(self, name):
-            self.name = name
-
-    assert (F.features_for(Named("fetch")).n_features, F.fetch_features(None).n_active) == (58, 5)
-    assert (F.features_for(Named("handover")).n_features,
-            F.handover_features(None).n_active) == (173, 18)
-    assert F.fetch_features(None).dims.tolist() == list(fetch.DIMS)
-    assert F.handover_features(None).dims.tolist() == list(handover.DIMS)
-    with pytest.raises(RefdopError, match="no features for task 'grid'"):
-        F.features_for(Named("grid"))
+    f, h = F.features_for(task_sims["fetch"]), F.features_for(task_sims["handover"])
+    assert (f.n_features, f.n_active) == (58, 5)
+    assert (h.n_features, h.n_active) == (173, 18)
+    assert f.dims.tolist() == list(fetch.DIMS) and h.dims.tolist() == list(handover.DIMS)
+    assert f.names == ("x", "y", "z", "pitch", "yaw")
+    with pytest.raises(RefdopError, match="feature blocks must be non-empty"):
+        F.OneHotFeatures.of([])
     with pytest.raises(RefdopError, match=r"state component 1 \(y\) must be in \[0, 12\]"):
-        F.fetch_features(None).index(np.array([[0, 13, 0, 0, 0]]))
+        f.index(np.array([[0, 13, 0, 0, 0]]))
 
 
 @pytest.fixture(scope="module")
@@ -295,16 +253,28 @@ NO_JIT_RUN = """
 import json, sys
 sys.path.insert(0, sys.argv[1])
 import test_td_search as t
-from refdop.experiment.harness import run_algorithm
+from refdop.experiment import harness
 from sims.nav import Nav
-print(json.dumps([r.metrics for r in run_algorithm(Nav(), t.TINY, 1, "td-search",
-                                            params=t.TINY_PARAMS).records]))
+harness.Run.exact = lambda self: None  # the exact solver is not TD-search's (test_exact)
+print(json.dumps([r.metrics for r in harness.run_algorithm(Nav(), t.TINY, 1, "td-search",
+                                                    params=t.TINY_PARAMS).records]))
 """
+#: the metrics of the exact ground truth, which the run above leaves out
+EXACT = ("optimal_reward", "gap_closed")
 
 
 def test_the_run_without_jit_gives_the_same_metrics(history):
+    """TD-search's kernels as plain Python: the same run, metric for metric (the exact
+    solver's ground truth aside: value iteration in plain Python would take minutes)."""
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}
     out = subprocess.run([sys.executable, "-c", NO_JIT_RUN, HERE], env=env, capture_output=True,
                          text=True, check=True, cwd=os.path.dirname(HERE))
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == json.loads(
-        json.dumps(_metrics(history)))
+    plain = json.loads(out.stdout.strip().splitlines()[-1])
+    jitted = json.loads(json.dumps(_metrics(history)))
+    assert len(plain) == len(jitted) == TINY.iterations
+    for p, j in zip(plain, jitted, strict=True):
+        assert p.keys() == j.keys()
+        skipped = [k for k in p if k in EXACT or k.startswith("exact_")]
+        assert all(p[k] is None for k in skipped) and j["optimal_reward"] is not None
+        assert {k: v for k, v in p.items() if k not in skipped} == \
+            {k: v for k, v in j.items() if k not in skipped}

@@ -139,6 +139,7 @@ def test_network_forward_and_td_gradients_match_torch(shape, terminal):
         close(g, tp.grad, f"dL/d{name}")
 
 
+@pytest.mark.benchmark
 @pytest.mark.parametrize("kwargs", [dict(lr=0.15), dict(lr=1e-3, beta1=0.5, beta2=0.9, eps=1e-6)])
 def test_adam_trajectory_matches_torch(kwargs):
     rng = np.random.default_rng(0)

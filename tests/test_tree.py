@@ -8,6 +8,21 @@ import pytest
 from refdop.search import tree as T
 
 
+def nodes_for(tr: T.Tree, keys, depth: int) -> np.ndarray:
+    """The node of every key (node_of, the search's own door), growing the tree when it
+    is full; states are zero rows."""
+    out = []
+    for k in keys:
+        n = T.node_of(tr.kernel_arrays(), int(k), np.zeros(tr.state_size, np.int64), depth,
+                      False)
+        if n < 0:
+            tr.reserve(1)
+            n = T.node_of(tr.kernel_arrays(), int(k), np.zeros(tr.state_size, np.int64),
+                          depth, False)
+        out.append(n)
+    return np.array(out)
+
+
 def test_ucb_scores_on_paper():
     """Eq. 3: score = value + C sqrt(log(sum eta) / eta); unvisited first."""
     value = np.array([0.5, 0.2, 0.1, 9.0])
@@ -62,8 +77,8 @@ def test_only_candidates_are_selected():
 def test_backup_on_paper():
     """Two executed edges with rewards 0.5 and 0.25, leaf returns (1, 2), gamma 0.8:
     G_1 = 0.25 + 0.8 G = (1.05, 1.85); G_0 = 0.5 + 0.8 G_1 = (1.34, 1.98)."""
-    tr = T.Tree(3, 4)
-    nodes = tr.nodes_for(np.array([10, 11, 12]), 0, np.zeros(3, bool))
+    tr = T.Tree(3, 1, 4)
+    nodes = nodes_for(tr, [10, 11, 12], 0)
     path = nodes.astype(np.int32)
     actions = np.array([2, 0], np.int64)
     rewards = np.array([0.5, 0.25])
@@ -82,12 +97,12 @@ def test_backup_on_paper():
 
 
 def test_transposition_table_grows_without_losing_data():
-    tr = T.Tree(2, capacity=2)
+    tr = T.Tree(2, 1, capacity=2)
     keys = np.arange(0, 5000, 7, dtype=np.int64) * 1_000_003  # spread over the key space
-    nodes = tr.nodes_for(keys[:3], 0, np.zeros(3, bool))
+    nodes = nodes_for(tr, keys[:3], 0)
     tr.eta[nodes[1], 1] = 42
     tr.edge_value_sum[nodes[2], 0] = 1.5
-    all_nodes = tr.nodes_for(keys, 1, np.zeros(len(keys), bool))
+    all_nodes = nodes_for(tr, keys, 1)
     assert tr.capacity >= len(keys) and tr.n_nodes == len(keys)
     assert np.array_equal(all_nodes[:3], nodes)       # old keys keep their nodes
     assert np.array_equal(all_nodes, np.arange(len(keys)))  # node i = i-th distinct key
@@ -95,14 +110,30 @@ def test_transposition_table_grows_without_losing_data():
     assert [tr.find(int(k)) for k in keys[::50]] == list(range(0, len(keys), 50))
     assert tr.find(-5 + 2**40) == T.NOT_FOUND
     assert np.all(tr.child[: tr.n_nodes] == T.UNEXPANDED)
+    assert list(tr.node_depth[:4]) == [0, 0, 0, 1]  # a node keeps the depth it was made at
+    tr.clear()
+    assert tr.n_nodes == 0 and tr.find(int(keys[0])) == T.NOT_FOUND
 
 
 def test_greedy_actions():
-    tr = T.Tree(3, 4)
-    n = tr.nodes_for(np.array([5, 6]), 0, np.zeros(2, bool))
+    tr = T.Tree(3, 1, 4)
+    n = nodes_for(tr, [5, 6], 0)
     tr.eta[n[0]] = [2, 1, 0]
     tr.edge_value_sum[n[0]] = [1.0, 0.9, 0.0]  # means 0.5, 0.9 -> action 1
     out = np.empty(3, np.int64)
-    T.greedy_actions(np.array([5, 6, 99], np.int64), tr.tt_keys, tr.tt_nodes, tr.eta,
-                     tr.edge_value_sum, out)
+    T.greedy_actions(tr.kernel_arrays(), np.array([5, 6, 99], np.int64), out)
     assert list(out) == [1, -1, -1]
+    tr.edge_value_sum[n[0]] = [1.8, 0.9, 5.0]  # means 0.9, 0.9: the lowest index
+    assert T.greedy_edge(tr.eta[n[0]], tr.edge_value_sum[n[0]]) == 0
+
+
+def test_root_action_rules():
+    """The planner's executed action (tree.root_action): mode 0 the best mean return,
+    mode 1 the most visited edge, its ties broken by the mean; -1 with no visited edge."""
+    eta = np.array([0, 3, 5, 5], np.int64)
+    vsum = np.array([9.0, 6.0, 5.0, 7.5])  # means: -, 2.0, 1.0, 1.5
+    assert T.root_action(eta, vsum, 0) == 1
+    assert T.root_action(eta, vsum, 1) == 3
+    assert T.root_action(np.zeros(4, np.int64), vsum, 0) == -1
+    assert T.root_action(np.zeros(4, np.int64), vsum, 1) == -1
+    assert T.root_action(np.array([1, 1, 0, 0], np.int64), np.array([0.5, 0.5, 9, 9]), 0) == 0

@@ -5,6 +5,13 @@
                                  same colour, and the random policy's as a grey dashes
     figures/{task}_states.png    per iteration one bar per algorithm: cumulative explored
                                  states, with iteration i's new states stacked in grey
+    figures/{task}_budget.png    the last iteration's planner reward against simulator calls
+                                 and against explored states per decision, one curve per
+                                 algorithm over its budgets (descents per decision), the
+                                 exact optimum as a black line where it is known
+
+Reference planners and diagnostics (the registry's roles other than 'paper') are drawn
+dashed, so that they never read as one of the paper's algorithms.
 
 Colours and labels come from the algorithm registry (refdop.algorithms).
 """
@@ -29,8 +36,29 @@ STYLE = {"font.size": 13, "axes.titlesize": 14, "axes.labelsize": 13, "legend.fo
 NEW_GREY = "0.65"
 
 
+def _save(fig, path: str) -> None:
+    """The PNG through refdop's one writer (atomic; never through a link, never over a
+    device), rather than matplotlib's open(path)."""
+    import io
+
+    from refdop.storage.files import write_atomic
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=120, format="png")
+    write_atomic(path, buf.getvalue())
+
+
 def _finite(a: np.ndarray) -> bool:
     return bool(np.isfinite(a).any())
+
+
+def _dashes(algo: str) -> str:
+    return "-" if algorithms.get(algo).role == "paper" else "--"
+
+
+def _optimum(runs: list[Series]) -> float | None:
+    values = [np.nanmean(s.data["optimum"]) for s in runs if _finite(s.data["optimum"])]
+    return float(np.mean(values)) if values else None
 
 
 def rewards_figure(task: str, runs: list[Series], path: str) -> None:
@@ -42,7 +70,8 @@ def rewards_figure(task: str, runs: list[Series], path: str) -> None:
             colour, label = algorithms.colour(s.algo, k), algorithms.label(s.algo)
             it = np.arange(1, s.iterations + 1)
             mean, std = s.mean("reward"), s.std("reward")
-            (h,) = ax.plot(it, mean, "-o", lw=2.2, ms=5, color=colour, label=label)
+            (h,) = ax.plot(it, mean, _dashes(s.algo), marker="o", lw=2.2, ms=5, color=colour,
+                           label=label)
             handles.append(h)
             ax.fill_between(it, mean - std, mean + std, color=colour, alpha=0.18, lw=0)
             policy = s.mean("policy")
@@ -52,6 +81,10 @@ def rewards_figure(task: str, runs: list[Series], path: str) -> None:
         if floors:
             ax.axhline(float(np.mean(floors)), color="0.45", ls="--", lw=1.2)
             handles.append(Line2D([], [], color="0.45", ls="--", lw=1.2, label="random policy"))
+        best = _optimum(runs)
+        if best is not None:
+            ax.axhline(best, color="k", lw=1.2)
+            handles.append(Line2D([], [], color="k", lw=1.2, label="optimum (exact)"))
         handles.append(Line2D([], [], color="0.2", lw=0.9, label="thin: greedy policy"))
         ax.set_xlabel("iteration i")
         ax.set_ylabel("cumulative reward")
@@ -60,7 +93,7 @@ def rewards_figure(task: str, runs: list[Series], path: str) -> None:
         ax.grid(alpha=0.3)
         ax.legend(handles=handles, loc="best", framealpha=0.9)
         fig.tight_layout()
-        fig.savefig(path, dpi=120)
+        _save(fig, path)
         plt.close(fig)
 
 
@@ -87,14 +120,48 @@ def states_figure(task: str, runs: list[Series], path: str) -> None:
         handles.append(Patch(facecolor=NEW_GREY, edgecolor="0.3", label="new in iteration i"))
         ax.legend(handles=handles, loc="upper left", framealpha=0.9)
         fig.tight_layout()
-        fig.savefig(path, dpi=120)
+        _save(fig, path)
         plt.close(fig)
 
 
-def task_figures(task: str, runs: list[Series], folder: str) -> tuple[str, str]:
-    """Write both figures of `task` into `folder`; returns their paths."""
+def budget_figure(task: str, runs: list[Series], path: str) -> bool:
+    """The budget curves (module docstring); False, and no file, when no run has one."""
+    curves = [s for s in runs if s.budget]
+    if not curves:
+        return False
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, 2, figsize=(13, 5.5), sharey=True)
+        for ax, x_name, x_label in ((axes[0], "sim_calls", "simulator calls per decision"),
+                                    (axes[1], "states", "explored states per decision")):
+            for k, s in enumerate(curves):
+                budgets = sorted(s.budget)
+                x = [np.nanmean(s.budget[d][x_name]) for d in budgets]
+                y = [np.nanmean(s.budget[d]["reward"]) for d in budgets]
+                ax.plot(x, y, _dashes(s.algo), marker="o", lw=2, ms=5,
+                        color=algorithms.colour(s.algo, k), label=algorithms.label(s.algo))
+            best = _optimum(runs)
+            if best is not None:
+                ax.axhline(best, color="k", lw=1.2, label="optimum (exact)")
+            ax.set_xscale("symlog", linthresh=1.0)  # log, with room for 0 (no search)
+            ax.set_xlim(left=0)
+            ax.set_xlabel(x_label + " (log; 0 = no search)")
+            ax.grid(alpha=0.3)
+        axes[0].set_ylabel("planner reward, last iteration")
+        n_seeds = max(s.n for s in curves)
+        fig.suptitle(f"{task}: planner reward against its budget (descents per decision), "
+                     f"mean over {n_seeds} seed(s)")
+        axes[1].legend(loc="best", framealpha=0.9)
+        fig.tight_layout()
+        _save(fig, path)
+        plt.close(fig)
+    return True
+
+
+def task_figures(task: str, runs: list[Series], folder: str) -> tuple[str, ...]:
+    """Write the figures of `task` into `folder`; returns their paths."""
     rewards = os.path.join(folder, f"{task}_rewards.png")
     states = os.path.join(folder, f"{task}_states.png")
+    budget = os.path.join(folder, f"{task}_budget.png")
     rewards_figure(task, runs, rewards)
     states_figure(task, runs, states)
-    return rewards, states
+    return (rewards, states) + ((budget,) if budget_figure(task, runs, budget) else ())
