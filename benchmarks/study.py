@@ -91,6 +91,9 @@ def planning_rows(task: str) -> list[Row]:
                 "budget curve at the last iteration"),
             Row("eval_root=visits", ("eval_root=visits",), SEARCH, "the root action with "
                 "the most visits"),
+            Row("eval_root=reward", ("eval_root=reward",), SEARCH, "the root action with the "
+                "best sampled immediate reward over the expanded edges, the rewards step (a) "
+                "paid for"),
             Row("rollout_cap=0", ("rollout_cap=0",), SEARCH, "no roll-outs: a leaf is "
                 "worth 0, the returns are the path's rewards"),
             Row("rollout_cap=1", ("rollout_cap=1",), SEARCH, "roll-outs of one step"),
@@ -158,7 +161,7 @@ def _m(xs, fmt="{:.2f}") -> str:
 
 
 COLUMNS = ("row", "algorithm", "planner reward", "learning (last - first)", "explored states",
-           "gap closed", "differs from one-step", "differs from optimal",
+           "sim calls / decision", "gap closed", "differs from one-step", "differs from optimal",
            "Q rank corr. (eval)", "Eq. 2 recall (eval)", "greedy regret (eval)")
 
 
@@ -170,6 +173,7 @@ def row_lines(name: str, runs: dict[str, dict[int, list[dict]]]) -> list[list[st
         learn = [v[-1]["reward"] - v[0]["reward"] for v in seeds.values()]
         out.append([name, algorithms.label(algo), _ms([m["reward"] for m in last]),
                     _ms(learn), _m([m["states_explored"] for m in last], "{:.0f}"),
+                    _m([m.get("planner_sim_calls") for m in last], "{:.0f}"),
                     _m([m.get("gap_closed") for m in last], "{:.0%}"),
                     _m([m.get("planner_vs_onestep") for m in last], "{:.0%}"),
                     _m([m.get("planner_vs_optimal") for m in last], "{:.0%}"),

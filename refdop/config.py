@@ -121,7 +121,9 @@ class Config(Validated):
     eval_descents: int = _f(3, "descents of each planner-evaluation search, one fresh search "
                             "per decision, the same budget for every algorithm", lo=1)
     eval_root: str = _f("mean", "planner's action at the root: best 'mean' backed-up return, "
-                        "or most 'visits'", choices=("mean", "visits"))
+                        "most 'visits', or best sampled immediate 'reward' over the root's "
+                        "expanded edges (not the paper's)",
+                        choices=("mean", "visits", "reward"))
     eval_budgets: str = _f("", "after the last iteration, also evaluate the planner with each "
                            "of these eval_descents, e.g. '1,2,3,5,10,30' (the budget curve)",
                            pattern=(r"(|[1-9][0-9]{0,3}(,[1-9][0-9]{0,3}){0,15})",

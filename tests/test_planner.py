@@ -39,7 +39,7 @@ class GivenUniforms:
 @pytest.mark.parametrize("task", sorted(sims.TASKS))
 @pytest.mark.parametrize("rule, rollout, q, root", [
     ("admissible", "q", "ties", "mean"), ("admissible", "random", "distinct", "visits"),
-    ("all", "random", None, "mean"), ("one-random", "random", None, "visits")])
+    ("all", "random", None, "reward"), ("one-random", "random", None, "visits")])
 def test_a_decision_is_the_training_search_on_a_fresh_tree(task, rule, rollout, q, root):
     """The planner speculates on missing Q rows and reruns (kernel docstring); the
     training search stops and resumes. With the same uniforms both build the same tree:
@@ -58,8 +58,9 @@ def test_a_decision_is_the_training_search_on_a_fresh_tree(task, rule, rollout, 
         rows = QRows(q_fn, sim.n_actions, sim) if q_fn else None
         search.run(s, 0.6, GivenUniforms(U[k:k + 1]), q=rows, rollout=rollout)
         n = search.tree.find(sim.key(s))
-        a = T.root_action(search.tree.eta[n], search.tree.edge_value_sum[n],
-                          {"mean": 0, "visits": 1}[root])
+        tr = search.tree
+        a = (T.root_action_by_reward(tr.child[n], tr.edge_reward[n]) if root == "reward"
+             else T.root_action(tr.eta[n], tr.edge_value_sum[n], {"mean": 0, "visits": 1}[root]))
         assert a >= 0 and actions[k] == a
         explored += search.tree.n_nodes
         calls += search.sim_calls

@@ -137,3 +137,12 @@ def test_root_action_rules():
     assert T.root_action(np.zeros(4, np.int64), vsum, 0) == -1
     assert T.root_action(np.zeros(4, np.int64), vsum, 1) == -1
     assert T.root_action(np.array([1, 1, 0, 0], np.int64), np.array([0.5, 0.5, 9, 9]), 0) == 0
+
+
+def test_root_action_by_reward_reads_every_sampled_edge():
+    """Mode 'reward': the best latest-sample reward over the sampled edges, visited or not
+    (ties to the lowest index); an edge never sampled does not count; -1 without any."""
+    child = np.array([-1, 4, 7, 9], np.int32)
+    reward = np.array([5.0, 0.25, 0.75, 0.75])  # edge 0 was never sampled: its 5.0 is stale
+    assert T.root_action_by_reward(child, reward) == 2
+    assert T.root_action_by_reward(np.full(4, -1, np.int32), reward) == -1

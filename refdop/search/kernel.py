@@ -69,6 +69,7 @@ from refdop.search.tree import (
     find_or_add,
     greedy_edge,
     root_action,
+    root_action_by_reward,
     tt_find,
     ucb_scores,
 )
@@ -82,6 +83,8 @@ cache_guard.drop_stale(__file__, ("sims/*.py", "refdop/search/*.py", "refdop/val
 
 RULE_ADMISSIBLE, RULE_ALL, RULE_ONE_RANDOM = 0, 1, 2
 ROLLOUT_RANDOM, ROLLOUT_Q, ROLLOUT_TREE = 0, 1, 2
+#: root modes: tree.root_action's 0 ('mean') and 1 ('visits'), and root_action_by_reward
+ROOT_MEAN, ROOT_VISITS, ROOT_REWARD = 0, 1, 2
 #: status of a decision
 DONE, STOPPED, MISSED, FULL = 0, 1, 2, 3
 #: counters[i]
@@ -110,7 +113,7 @@ class Params(NamedTuple):
     absorbing: bool       # the terminal value r / (1 - gamma) (else 0)
     rollout: int          # ROLLOUT_RANDOM, ROLLOUT_Q or ROLLOUT_TREE
     rollout_eps: float
-    root_mode: int        # tree.root_action's mode
+    root_mode: int        # tree.root_action's mode; ROOT_REWARD: root_action_by_reward
     speculate: bool       # module docstring
     fresh: bool           # clear the tree before every decision
     record: bool          # record executed transitions, roll-outs, generated keys, trace
@@ -413,4 +416,6 @@ def search(p, sim, roots, todo, U, q, qr, tree, policy_tree, buf, trace):
         if buf.status[k] == DONE and counters[N_MISS] > misses_before:
             buf.status[k] = MISSED  # speculative: run it again once the rows are in
         buf.explored[k] = n_nodes[0]
-        buf.action[k] = root_action(eta[root], vsum[root], p.root_mode)
+        buf.action[k] = (root_action_by_reward(child[root], edge_reward[root])
+                         if p.root_mode == ROOT_REWARD
+                         else root_action(eta[root], vsum[root], p.root_mode))

@@ -33,7 +33,7 @@ from refdop.search.tree import Tree
 #: rule name -> the kernel's code
 RULES = {"admissible": K.RULE_ADMISSIBLE, "all": K.RULE_ALL, "one-random": K.RULE_ONE_RANDOM}
 ROLLOUTS = {"random": K.ROLLOUT_RANDOM, "q": K.ROLLOUT_Q, "tree": K.ROLLOUT_TREE}
-ROOT_MODES = {"mean": 0, "visits": 1}
+ROOT_MODES = {"mean": K.ROOT_MEAN, "visits": K.ROOT_VISITS, "reward": K.ROOT_REWARD}
 MISS_BUFFER = 4096  # missing rows a kernel call records before the caller fills them
 
 

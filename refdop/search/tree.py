@@ -177,6 +177,24 @@ def root_action(eta_row, value_sum_row, mode):
 
 
 @njit(cache=True)
+def root_action_by_reward(child_row, reward_row):
+    """The root action of mode 2 ('reward', not the paper's: a reading its text allows):
+
+        argmax_a  r(root, a)   over every sampled edge (child != UNEXPANDED)
+
+    r(root, a) = edge_reward, the reward of (root, a)'s latest sample: step (a) samples
+    every candidate once, so this reads the rewards the expansion paid for, which Eq. 3
+    and the modes above ignore (with every action a candidate, one-step lookahead's
+    choice). child_row int32 [A], reward_row float64 [A]; ties to the lowest index; -1
+    when no edge was sampled (a terminal root)."""
+    best, out = -np.inf, -1
+    for a in range(child_row.shape[0]):
+        if child_row[a] != UNEXPANDED and reward_row[a] > best:
+            best, out = reward_row[a], a
+    return out
+
+
+@njit(cache=True)
 def greedy_edge(eta_row, value_sum_row):
     """The tree policy at a node: the visited edge with the best mean backed-up return
     (lowest index on ties), or -1 when none is visited."""
