@@ -42,11 +42,11 @@ def run_grid(out: str, seeds: int, tasks: list[str] | None, iterations: int | No
 
 
 def judged(path: str, tasks: list[str] | None):
-    from refdop.reproduce import claims
+    from refdop.reproduce import judge
     from refdop.reproduce.stats import load_runs
 
     runs = load_runs(path)
-    return claims.judge_all({t: r for t, r in runs.items() if not tasks or t in tasks})
+    return judge.judge_all({t: r for t, r in runs.items() if not tasks or t in tasks})
 
 
 def compare(reported, heldout) -> list[list[str]]:

@@ -2,7 +2,6 @@
 the grid's identity, the local executor's retries, and the claims' rules."""
 
 import functools
-import json
 import os
 import re
 import shutil
@@ -13,6 +12,8 @@ import tempfile
 import time
 
 import pytest
+from faulthelp import by_key as runs_of  # (task, algo, seed, iteration) -> line, no timing
+from faulthelp import rows
 
 from refdop import algorithms
 from refdop.errors import RefdopError
@@ -30,25 +31,9 @@ MINI = ["--seeds", "2", "--iterations", "1", "--set", "T=2", "--set", "eval_epis
         "--set", "eval_horizon=3", "--set", "eval_descents=1", "--quiet"]
 
 
-def rows(path):
-    with open(path, encoding="utf-8") as fh:
-        return [json.loads(ln) for ln in fh if ln.strip()]
-
-
-def runs_of(path):
-    """The deterministic content of a results file: (task, algo, seed, iteration) -> line
-    without timing; fails on a duplicate."""
-    out = {}
-    for r in rows(path):
-        key = (r["task"], r["algo"], r["seed"], r["iteration"])
-        assert key not in out, f"duplicate line {key}"
-        out[key] = {k: v for k, v in r.items() if k != "timing"}
-    return out
-
-
 def expected_keys():
     registered = set(algorithms.names())
-    return {(t, a, s, 1) for t in TASKS for a in algorithms.paper_algos(t) if a in registered
+    return {(t, a, s, 1) for t in TASKS for a in algorithms.grid_algos(t) if a in registered
             for s in (0, 1)}
 
 
@@ -83,11 +68,14 @@ def test_mini_sweep_writes_every_run_figure_and_table():
         end = next((k for k in range(first, len(lines)) if not lines[k].startswith("|")),
                    len(lines))
         table = [ln for ln in lines[first:end] if ln.startswith("| ")][1:]
-        ran = [a for a in algorithms.paper_algos(t) if a in algorithms.names()]
+        ran = list(algorithms.grid_algos(t))
         assert [c.split(" | ")[0].strip("| ") for c in table] == [algorithms.label(a)
                                                                  for a in ran]
+        paper = {algorithms.label(a) for a in algorithms.paper_algos(t)}
         for line in table:
             cells = [c.strip() for c in line.strip("|").split("|")]
+            if cells[0] not in paper:  # a reference planner has no policy or tree of its own
+                continue
             planner, policy, states, ratio = cells[2], cells[3], cells[5], cells[6]
             for cell in (planner, policy, states):
                 assert re.fullmatch(r"-?\d+(\.\d+)? ± \d+(\.\d+)?", cell), (t, line)
@@ -111,6 +99,7 @@ def test_a_finished_sweep_runs_nothing_again(tmp_path):
     assert last["ran"] == 0 and last["resumed"] == len(expected_keys())
 
 
+@pytest.mark.benchmark
 def test_kill_mid_sweep_then_resume_loses_and_duplicates_nothing(tmp_path):
     out = tmp_path / "killed"
     args = [*MINI, "--tasks", "nav", "--workers", "2", "--out", str(out)]

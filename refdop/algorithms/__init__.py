@@ -143,6 +143,12 @@ def paper_algos(task: str) -> tuple[str, ...]:
     return tuple(n for n, s in REGISTRY.items() if s.role == "paper" and task in s.tasks)
 
 
+def grid_algos(task: str) -> tuple[str, ...]:
+    """What the reproduction runs on `task` by default: the paper's algorithms, then the
+    reference planners and the diagnostics that `task` supports, in registry order."""
+    return tuple(n for n, s in REGISTRY.items() if task in s.tasks)
+
+
 def label(name: str) -> str:
     return REGISTRY[name].label if name in REGISTRY else name
 
@@ -229,5 +235,5 @@ register(AlgoSpec("dop-exact-q", "DOP exact-Q", "#e377c2", rule="admissible",
 STATES_REFERENCE = "vanilla-uct"
 
 __all__ = ["MEMORY_PARTS", "REGISTRY", "STATES_REFERENCE", "AlgoSpec", "Algorithm", "Keys",
-           "Learner", "Rollout", "colour", "get", "label", "names", "paper_algos", "register",
-           "from_run_config", "run_config", "split_sets", "unregister"]
+           "Learner", "Rollout", "colour", "get", "grid_algos", "label", "names", "paper_algos",
+           "register", "from_run_config", "run_config", "split_sets", "unregister"]

@@ -75,7 +75,7 @@ def read_choices(path: str = CHOICES) -> tuple[dict, ...]:
 
 
 def context(runs: dict[str, dict[str, Series]], choices_path: str = CHOICES) -> Context:
-    return Context(runs, claims.judge_all(runs), read_choices(choices_path), choices_path)
+    return Context(runs, judge.judge_all(runs), read_choices(choices_path), choices_path)
 
 
 def _cell(text: str) -> str:

@@ -340,11 +340,3 @@ def detex(words: str) -> str:
     text = (text.replace(r"$\sim$", "~").replace(r"\%", "%").replace(r"\pi", "π")
             .replace("--", "–"))
     return text.replace("$", "")
-
-
-def judge_all(runs_by_task):
-    """Every claim of the tasks in `runs_by_task` ({task: {algo: Series}}), judged together
-    (refdop.reproduce.judge.judge_all)."""
-    from refdop.reproduce.judge import judge_all as judge
-
-    return judge(runs_by_task)

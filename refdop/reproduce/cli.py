@@ -28,17 +28,18 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    grid = "; ".join(f"{t}: {', '.join(algorithms.paper_algos(t))}" for t in TASKS)
+    grid = "; ".join(f"{t}: {', '.join(algorithms.grid_algos(t))}" for t in TASKS)
     p = _Parser(
         prog="python -m refdop.reproduce", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Reproduce the paper's experiments (Sec. 4): every (task, algorithm, seed) "
                     "run, on local processes or a Dask cluster; then the figures and "
                     "REPRODUCTION.md. Re-running the same command resumes.",
-        epilog=f"the paper's grid: {grid}.\nconfig keys: python -m refdop.run --help")
+        epilog=f"the default grid (the paper's algorithms, then the reference planners and "
+               f"diagnostics): {grid}.\nconfig keys: python -m refdop.run --help")
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help=f"tasks to run (default: {' '.join(TASKS)})")
     p.add_argument("--algos", nargs="+", default=None, metavar="ALGO",
-                   help="algorithms to run on every task (default: each task's paper set)")
+                   help="algorithms to run on every task (default: the grid below)")
     p.add_argument("--seeds", type=int, default=DEFAULT_SEEDS,
                    help=f"runs per (task, algo) (default {DEFAULT_SEEDS}, as the paper)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")

@@ -102,7 +102,8 @@ def task_config(task: str, sets: list[str], iterations: int | None) -> cfg.Confi
 def make_grid(tasks: list[str] | None = None, algos: list[str] | None = None,
               seeds: int = DEFAULT_SEEDS, first_seed: int = 0, sets: list[str] = (),
               iterations: int | None = None) -> Grid:
-    """The validated grid. `algos` None = each task's paper set; given, every task runs
+    """The validated grid. `algos` None = each task's default set (refdop.algorithms.grid_algos: the
+    paper's algorithms, the reference planners, the diagnostics); given, every task runs
     exactly those."""
     tasks = _names(tasks, "tasks") or list(TASKS)
     for t in tasks:
@@ -117,7 +118,7 @@ def make_grid(tasks: list[str] | None = None, algos: list[str] | None = None,
         raise RefdopError(f"--seeds must be an integer >= 1, got {seeds!r}")
     if isinstance(first_seed, bool) or not isinstance(first_seed, int) or first_seed < 0:
         raise RefdopError(f"--seed must be an integer >= 0, got {first_seed!r}")
-    run = {t: tuple(asked if asked is not None else algorithms.paper_algos(t)) for t in tasks}
+    run = {t: tuple(asked if asked is not None else algorithms.grid_algos(t)) for t in tasks}
     everyone = [a for t in tasks for a in run[t]]
     core, own = algorithms.split_sets(list(sets), list(dict.fromkeys(everyone)))
     configs = {t: cfg.to_dict(task_config(t, core, iterations)) for t in tasks}

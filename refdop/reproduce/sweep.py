@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from refdop import algorithms
 from refdop.errors import RefdopError
-from refdop.reproduce import claims, writer
+from refdop.reproduce import judge, writer
 from refdop.reproduce.figures import task_figures
 from refdop.reproduce.grid import Grid, Unit
 from refdop.reproduce.stats import Series, series
@@ -187,7 +187,7 @@ class Reproduction:
         runs = self._series(stored)
         figures = {t: task_figures(t, list(r.values()), self.store.figures)
                    for t, r in runs.items() if r}
-        verdicts = claims.judge_all(runs)
+        verdicts = judge.judge_all(runs)
         earlier = [e for e in self.store.invocations()[:-1] if e.get("ran")]
         writer.write(self.report, self.grid, runs, figures, verdicts,
                      {**self.wall, "earlier": earlier, "units": self.store.unit_times()},

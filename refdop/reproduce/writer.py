@@ -164,7 +164,7 @@ def write(path: str, grid: Grid, runs_by_task: dict[str, dict[str, Series]],
           figures: dict[str, tuple[str, str]], verdicts, wall: dict,
           command: str, notes: list[str]) -> None:
     """Write REPRODUCTION.md to `path`; figure paths are made relative to it. `verdicts`
-    is the judgement of the runs (refdop.reproduce.claims.judge_all)."""
+    is the judgement of the runs (refdop.reproduce.judge.judge_all)."""
     here = os.path.dirname(os.path.abspath(path))
     ctx = blocks.Context(runs_by_task, verdicts, blocks.read_choices(), blocks.CHOICES)
     lines = ["# Reproducing DOP (Riccio, Capobianco, Nardi, AAMAS 2018)", "",
