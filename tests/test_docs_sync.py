@@ -69,10 +69,12 @@ def test_blocks_inline_and_on_lines(ctx):
     inline = f"explored: {blocks.BEGIN.format('numbers:states-counted')}old" \
              f"{blocks.END.format('numbers:states-counted')} (Ambiguity 6)"
     out = blocks.fill(inline, ctx)
-    assert "\n" not in out and "explored 770 (DOP)" in out and out.endswith("(Ambiguity 6)")
+    want = blocks.states_counted(ctx)[0]  # the committed results' numbers, one line
+    assert "\n" not in out and want in out and " (DOP)" in want and out.endswith("(Ambiguity 6)")
     lined = "a\n" + "\n".join(blocks.wrap("numbers:final-nav", ["x"])) + "\nb"
     out = blocks.fill(lined, ctx)
-    assert out.startswith("a\n<!--") and out.endswith("-->\nb") and "| DOP | 16.46" in out
+    dop_row = next(ln for ln in blocks.final(ctx, "nav") if ln.startswith("| DOP |"))
+    assert out.startswith("a\n<!--") and out.endswith("-->\nb") and dop_row in out
     assert blocks.fill(out, ctx) == out  # a fixed point
     with pytest.raises(RefdopError, match="unknown generated block 'claimz'"):
         blocks.fill(blocks.BEGIN.format("claimz") + blocks.END.format("claimz"), ctx)

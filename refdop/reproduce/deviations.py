@@ -96,9 +96,10 @@ def DEVIATIONS() -> list[Deviation]:  # noqa: N802 (a table, read like a constan
                   f"per decision, on {c.eval_episodes} fixed episodes of {c.eval_horizon} "
                   "steps per seed; the greedy policy is evaluated too",
                   "the compared algorithms are planners; 3 descents is the cheapest budget "
-                  "at which learning shows (chosen on the reported seeds: to redo)",
-                  "PAPER_NOTES.md, Ambiguities 15 and 17; docs/readings-nav.md, rows "
-                  "`eval_descents=1/10/30`"),
+                  "at which DOP's and vanilla-UCT's nav rewards are comparable (first "
+                  "chosen on the reported seeds, re-made on seeds 100-104: unchanged)",
+                  "PAPER_NOTES.md, Ambiguities 15 and 17; docs/study-planning-nav.md, the "
+                  "budget curve"),
         Deviation("explored states", "\"number of explored states\"",
                   "the states of the tree (expanded, executed, roots), not the roll-outs' "
                   "(those are `states_generated`)",
