@@ -1,14 +1,17 @@
-"""The main job's wall time: `python -m refdop.run nav`, cold and warm, and the comparison.
+"""The main job's wall time: `python -m refdop.run nav`, cold and warm, one worker and every
+core, and the paper's three-algorithm comparison.
 
     python benchmarks/bench_main.py [--runs 2] [--no-compare] [-- extra refdop.run args]
 
-Runs the default main job in fresh interpreters: first with an empty
-NUMBA_CACHE_DIR (cold: every kernel compiles), then with that cache filled
-(warm). Prints the wall times against the budget (60 s cold, 30 s warm, on 2
-cores) and splits the warm run into the training search, network training, the
-planner evaluation and the policy evaluation, from the `timing` fields of
-results.jsonl. The rest (imports, JIT loading, figure, checkpoints) is reported as
-overhead. Then the paper's three-algorithm comparison, warm (budget 90 s).
+Runs the default main job in fresh interpreters: first with an empty NUMBA_CACHE_DIR
+(cold: every kernel compiles), then with that cache filled (warm), once with the default
+workers (one seed per core) and once with --workers 1. Prints each wall time beside its
+target (12 s warm, 20 s cold, on 2 cores) as a ratio, the CPU time of the processes
+beside the wall time, and the warm runs' split into the training search, network
+training, the planner evaluation and the policy evaluation, from the `timing` fields of
+results.jsonl (CPU seconds summed over the seeds); the rest of the CPU time (imports, JIT
+loading, figure, checkpoints, worker start-up) is reported as overhead. Also checks that
+the two warm runs wrote the same results (timing aside).
 """
 
 from __future__ import annotations
@@ -16,21 +19,32 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 
-BUDGET = {"cold": 60.0, "warm": 30.0, "comparison": 90.0}
+BUDGET = {"cold": 20.0, "warm": 12.0, "warm, --workers 1": 12.0, "comparison": 90.0}
 COMPARISON = ["--algo", "vanilla-uct,random-uct,dop"]
 
 
-def run_once(cache: str, out: str, extra: list[str]) -> float:
+def run_once(cache: str, out: str, extra: list[str]) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of the run and its worker processes)."""
     env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "refdop.run", "nav", "--quiet", "--out", out, *extra],
                    env=env, check=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def metrics(out: str) -> dict:
+    with open(os.path.join(out, "results.jsonl"), encoding="utf-8") as fh:
+        rows = [json.loads(ln) for ln in fh if ln.strip()]
+    return {(r["algo"], r["seed"], r["iteration"]): r["metrics"] for r in rows}
 
 
 def split(out: str) -> dict[str, float]:
@@ -43,6 +57,23 @@ def split(out: str) -> dict[str, float]:
     return parts
 
 
+def report(name: str, wall: float, cpu: float, parts: dict | None) -> None:
+    """One line per run. `cpu` counts this process's waited-for children only: worker
+    processes started by a fork server are not among them, so with parallel seeds the
+    seconds of work are the split's sum (each seed's own wall time), not `cpu`."""
+    budget = BUDGET[name]
+    inside = sum(parts.values()) if parts is not None else 0.0
+    cpu_text = f"{cpu:6.1f} s CPU" if cpu >= inside else f"{inside:6.1f} s of work in workers"
+    print(f"  {name:<18}: {wall:6.1f} s wall, {cpu_text}   target {budget:4.0f} s   "
+          f"ratio {wall / budget:.2f} of target")
+    if parts is not None:
+        rest = f"{cpu - inside:.1f}" if cpu >= inside else "not counted (worker processes)"
+        print(f"      split (s over the seeds): training search {parts['search']:.1f}, "
+              f"network training {parts['train']:.1f}, planner evaluation "
+              f"{parts['eval_planner']:.1f}, policy evaluation {parts['eval_policy']:.1f}, "
+              f"overhead (imports, JIT load, figure, checkpoints) {rest}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=2, help="warm runs (the best is reported)")
@@ -53,29 +84,30 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cache = os.path.join(tmp, "numba-cache")
         cold = run_once(cache, os.path.join(tmp, "cold"), args.extra)
-        warm = []
-        for k in range(args.runs):
-            out = os.path.join(tmp, f"warm{k}")
-            warm.append((run_once(cache, out, args.extra), split(out)))
-        best, parts = min(warm, key=lambda x: x[0])
+        runs = {}
+        for name, workers in (("warm", []), ("warm, --workers 1", ["--workers", "1"])):
+            best = None
+            for k in range(args.runs):
+                out = os.path.join(tmp, f"{len(runs)}-{k}")
+                wall, cpu = run_once(cache, out, [*workers, *args.extra])
+                if best is None or wall < best[0]:
+                    best = (wall, cpu, split(out), metrics(out))
+            runs[name] = best
         if not args.no_compare:
             out = os.path.join(tmp, "compare")
-            compare = (run_once(cache, out, [*COMPARISON, *args.extra]), split(out))
-    print("python -m refdop.run nav (the default main job), fresh interpreter, 2 cores")
-    for name, t in (("cold", cold), ("warm", best)):
-        print(f"  {name:<4}: {t:6.1f} s wall   budget {BUDGET[name]:4.0f} s   "
-              f"ratio {t / BUDGET[name]:.2f} of budget")
-    inside = sum(parts.values())
-    print(f"  warm split: training search {parts['search']:.1f} s, network training "
-          f"{parts['train']:.1f} s, planner evaluation {parts['eval_planner']:.1f} s, policy "
-          f"evaluation {parts['eval_policy']:.1f} s, overhead (imports, JIT load, figure, "
-          f"checkpoints) {best - inside:.1f} s")
-    print(f"  cold / warm: {cold / best:.2f} x (the difference is the first Numba compile)")
+            compare = (*run_once(cache, out, [*COMPARISON, *args.extra]), split(out))
+    print(f"python -m refdop.run nav (the default main job), fresh interpreters, "
+          f"{os.cpu_count()} cores")
+    report("cold", *cold, None)
+    for name, (wall, cpu, parts, _) in runs.items():
+        report(name, wall, cpu, parts)
+    one, many = runs["warm, --workers 1"], runs["warm"]
+    print(f"  every core / one worker: {many[0] / one[0]:.2f} x the wall time; results "
+          f"{'identical' if one[3] == many[3] else 'DIFFERENT'} (timing aside)")
+    print(f"  cold / warm: {cold[0] / many[0]:.2f} x (the difference is the first Numba compile)")
     if compare is not None:
-        t, parts = compare
-        print(f"  comparison ({' '.join(COMPARISON)}), warm: {t:6.1f} s wall   budget "
-              f"{BUDGET['comparison']:4.0f} s   ratio {t / BUDGET['comparison']:.2f} of budget; "
-              f"planner evaluation {parts['eval_planner']:.1f} s")
+        wall, cpu, parts = compare
+        report("comparison", wall, cpu, parts)
 
 
 if __name__ == "__main__":

@@ -41,10 +41,12 @@ def eight_gb(monkeypatch):
 # --- seeds ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("args, needle", [
     (["--seeds", "100000000"], "--seeds must be an integer in [1, 10000], got 100000000"),
-    (["--seeds", str(2**70)], f"--seeds must be an integer in [1, 10000], got {2**70}"),
-    (["--seed", str(2**63)], "--seed must be an integer in [0, 2**63 - --seeds]"),
-    (["--seed", str(2**70)], "--seed must be an integer in [0, 2**63 - --seeds]"),
     (["--seed", str(2**63 - 1), "--seeds", "2"], "--seed must be an integer in [0, 2**63"),
+    # the rest, a subprocess each, outside the suite's time budget
+    *(pytest.param(*case, marks=pytest.mark.benchmark) for case in [
+        (["--seeds", str(2**70)], f"--seeds must be an integer in [1, 10000], got {2**70}"),
+        (["--seed", str(2**63)], "--seed must be an integer in [0, 2**63 - --seeds]"),
+        (["--seed", str(2**70)], "--seed must be an integer in [0, 2**63 - --seeds]")]),
 ])
 @pytest.mark.parametrize("command", ["refdop.run", "refdop.reproduce"])
 def test_seeds_are_bounded_before_the_list_is_built(tmp_path, command, args, needle):
@@ -82,9 +84,9 @@ def test_a_key_above_its_maximum_is_refused_before_anything_is_built(
 
 @pytest.mark.parametrize("args, key", [
     (["--set", "passes=1000000000"], "passes"),
-    (["--set", "T=1000000000"], "T"),
-    (["--iterations", "10000000"], "iterations"),
     (["--set", "descents=1000000000"], "descents"),
+    *(pytest.param(*case, marks=pytest.mark.benchmark) for case in [
+        (["--set", "T=1000000000"], "T"), (["--iterations", "10000000"], "iterations")]),
 ])
 @pytest.mark.parametrize("algo", ["dop", "vanilla-uct"])
 def test_an_absurd_time_estimate_is_refused_up_front(tmp_path, args, key, algo):

@@ -32,7 +32,8 @@ def lines(path):
     return path.read_text().count("\n") if path.exists() else 0
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), pytest.param(
+    signal.SIGINT, 130, marks=pytest.mark.benchmark)])
 def test_a_signal_stops_with_one_line_first_on_stderr(tmp_path, sig, code):
     out = tmp_path / "run"
     proc = start(["nav", "--algo", "vanilla-uct", "--iterations", "8", "--seeds", "2",

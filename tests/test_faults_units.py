@@ -59,6 +59,7 @@ def test_the_heartbeat_shows_progress_at_most_every_interval(monkeypatch):
                          "dop seed 0 iteration 1: 7 steps", "dop seed 0 iteration 1: 10 steps"]
 
 
+@pytest.mark.benchmark
 def test_a_sweep_ticks_inside_every_iteration(tmp_path, monkeypatch):
     calls = []
     monkeypatch.setattr(sweep._Ticker, "__call__", lambda self: calls.append(self.label))

@@ -1,8 +1,9 @@
-"""The paper's nav claims that reproduce at the defaults (Sec. 4.2, Fig. 3), seeds 0..4.
+"""The paper's nav claims that reproduce at the defaults (Sec. 4.2, Fig. 3), on seeds 200-204
+(disjoint from the reported seeds 0-9 and from the seeds 100 and up that chose readings).
 
 Default config (I = 10, T = 10, the paper's meta-parameters; planner budget
-eval_descents = 3), the first half of the seeds of
-`python -m refdop.run nav --algo vanilla-uct,random-uct,dop`. The runs train with the
+eval_descents = 3) of `python -m refdop.run nav --algo vanilla-uct,random-uct,dop
+--seed 200 --seeds 5`. The runs train with the
 planner evaluation off (it never changes training: tests/test_planner.py), and the
 harness's own planner evaluation runs after iterations 1 and 10. Measured when this
 test was written (means over the 5 seeds):
@@ -26,7 +27,7 @@ import pytest
 from refdop import config as cfg
 from refdop.experiment.harness import Run, make_sim
 
-SEEDS = range(5)
+SEEDS = range(200, 205)
 
 #: several minutes of nav runs: outside the suite's budget
 pytestmark = pytest.mark.benchmark

@@ -73,6 +73,7 @@ def test_a_kill_then_a_resume_with_two_workers_loses_and_duplicates_nothing(tmp_
     assert not [q.name for q in part.iterdir() if ".tmp" in q.name]
 
 
+@pytest.mark.benchmark
 def test_the_table_is_printed_as_the_seeds_finish(tmp_path, capsys):
     assert run([*SWEEP[:-1], "--workers", "2", "--out", str(tmp_path / "t")]) == 0
     out = capsys.readouterr().out

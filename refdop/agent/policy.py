@@ -7,8 +7,9 @@ A policy maps a batch of states to actions: `act(states [K, ...], rng) -> int64 
                    search statistics of s; a seeded random action where s is unseen
                    (vanilla-UCT, random-UCT)
     RandomPolicy   uniform over actions (pi^0)
-    EpsilonGreedy  with probability eps a uniform action, else the wrapped policy's
-                   (the roll-out policy of Sec. 3.2 step 2c)
+
+(The roll-outs' epsilon-greedy policy of Sec. 3.2 step 2c runs inside the search kernel,
+refdop.search.kernel, on the same Q rows.)
 """
 
 from __future__ import annotations
@@ -120,16 +121,3 @@ class TreePolicy:
         # what the tree has seen.
         fallback = rng.integers(0, tr.n_actions, len(keys))
         return np.where(out >= 0, out, fallback).astype(np.int64)
-
-
-class EpsilonGreedy:
-    """With probability eps a uniformly random action, else `policy`'s action."""
-
-    def __init__(self, policy, eps: float, n_actions: int):
-        self.policy, self.eps, self.n_actions = policy, eps, n_actions
-
-    def act(self, states, rng):
-        greedy = self.policy.act(states, rng)
-        explore = rng.random(len(states)) < self.eps
-        rand = rng.integers(0, self.n_actions, len(states))
-        return np.where(explore, rand, greedy).astype(np.int64)
