@@ -9,10 +9,10 @@ harness's own planner evaluation runs after iterations 1 and 10. Measured when t
 test was written (means over the 5 seeds):
 
     algo          planner reward, it. 10 (std)   it. 1    explored states
-    DOP            16.91 (1.26)                    13.73     709
-    vanilla-UCT    15.05 (0.14)                    15.13    2705
-    random-UCT     14.80 (0.27)                    14.87     338
-    random policy  10.10
+    DOP            16.76 (1.62)                    14.80     844
+    vanilla-UCT    15.58 (0.42)                    15.67    2639
+    random-UCT     15.55 (0.16)                    15.50     329
+    random policy  10.08
 
 Asserted, with room for another BLAS (a learned network's bits may differ there):
 DOP's planner reward is comparable to vanilla-UCT's (not below it by more than their
@@ -62,21 +62,21 @@ def final():
 
 def test_dop_explores_fewer_states_than_vanilla_and_more_than_random_uct(final):
     dop, van, rnd = final["dop"], final["vanilla-uct"], final["random-uct"]
-    assert dop["states_explored"] <= 0.6 * van["states_explored"]   # measured 0.26
-    assert dop["states_explored"] > 1.5 * rnd["states_explored"]    # measured 2.10
+    assert dop["states_explored"] <= 0.6 * van["states_explored"]   # measured 0.32
+    assert dop["states_explored"] > 1.5 * rnd["states_explored"]    # measured 2.56
 
 
 def test_dop_plans_as_well_as_vanilla_uct(final):
     dop, van = final["dop"], final["vanilla-uct"]
     pooled = np.sqrt((dop["planner_std"] ** 2 + van["planner_std"] ** 2) / 2)
-    assert dop["planner_reward"] >= van["planner_reward"] - pooled  # measured +1.85
+    assert dop["planner_reward"] >= van["planner_reward"] - pooled  # measured +1.17
 
 
 def test_dop_plans_well_above_the_random_policy(final):
     dop = final["dop"]
-    assert dop["planner_reward"] > dop["random_policy_reward"] + 3.0  # measured +6.80
+    assert dop["planner_reward"] > dop["random_policy_reward"] + 3.0  # measured +6.67
 
 
 def test_learning_improves_dops_planner(final):
     dop = final["dop"]
-    assert dop["planner_reward"] > dop["planner_first"] + 1.0  # measured +3.17
+    assert dop["planner_reward"] > dop["planner_first"] + 1.0  # measured +1.95
