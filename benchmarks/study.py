@@ -200,8 +200,10 @@ def report(args, rows: list[Row]) -> str:
             curves = [v[-1].get("budget_curve") for v in seeds.values()]
             if all(curves):
                 budgets.append((algo, curves))
+    ran = [r for r in rows
+           if os.path.exists(os.path.join(out_dir(args), r.name, "results.jsonl"))]
     lines += ["", "Rows:", ""] + [f"- `{r.name}` ({', '.join(r.sets) or 'defaults'}): {r.why}"
-                                  for r in rows]
+                                  for r in ran]
     if budgets:
         lines += ["", "## The budget curve (the default row's last iteration)", "",
                   "| algorithm | descents | planner reward | simulator calls / decision | "
