@@ -17,6 +17,7 @@ from refdop.agent.planner import GreedyPlanner, SearchPlanner
 from refdop.experiment.harness import Run, run_algorithm
 from refdop.search import QRows, Search
 from refdop.search import tree as T
+from refdop.search.search import ROOT_MODES
 from sims.nav import Nav
 
 HERE = os.path.dirname(__file__)
@@ -59,8 +60,8 @@ def test_a_decision_is_the_training_search_on_a_fresh_tree(task, rule, rollout, 
         search.run(s, 0.6, GivenUniforms(U[k:k + 1]), q=rows, rollout=rollout)
         n = search.tree.find(sim.key(s))
         tr = search.tree
-        a = (T.root_action_by_reward(tr.child[n], tr.edge_reward[n]) if root == "reward"
-             else T.root_action(tr.eta[n], tr.edge_value_sum[n], {"mean": 0, "visits": 1}[root]))
+        a = T.root_action(tr.eta[n], tr.edge_value_sum[n], tr.child[n], tr.edge_reward[n],
+                          ROOT_MODES[root])
         assert a >= 0 and actions[k] == a
         explored += search.tree.n_nodes
         calls += search.sim_calls

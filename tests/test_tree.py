@@ -127,16 +127,21 @@ def test_greedy_actions():
     assert T.greedy_edge(tr.eta[n[0]], tr.edge_value_sum[n[0]]) == 0
 
 
+#: the root's child and edge-reward rows, which modes 0 and 1 do not read: none sampled
+NO_EDGES = (np.full(4, -1, np.int32), np.full(4, np.nan))
+
+
 def test_root_action_rules():
     """The planner's executed action (tree.root_action): mode 0 the best mean return,
     mode 1 the most visited edge, its ties broken by the mean; -1 with no visited edge."""
     eta = np.array([0, 3, 5, 5], np.int64)
     vsum = np.array([9.0, 6.0, 5.0, 7.5])  # means: -, 2.0, 1.0, 1.5
-    assert T.root_action(eta, vsum, 0) == 1
-    assert T.root_action(eta, vsum, 1) == 3
-    assert T.root_action(np.zeros(4, np.int64), vsum, 0) == -1
-    assert T.root_action(np.zeros(4, np.int64), vsum, 1) == -1
-    assert T.root_action(np.array([1, 1, 0, 0], np.int64), np.array([0.5, 0.5, 9, 9]), 0) == 0
+    assert T.root_action(eta, vsum, *NO_EDGES, 0) == 1
+    assert T.root_action(eta, vsum, *NO_EDGES, 1) == 3
+    assert T.root_action(np.zeros(4, np.int64), vsum, *NO_EDGES, 0) == -1
+    assert T.root_action(np.zeros(4, np.int64), vsum, *NO_EDGES, 1) == -1
+    assert T.root_action(np.array([1, 1, 0, 0], np.int64), np.array([0.5, 0.5, 9, 9]),
+                         *NO_EDGES, 0) == 0
 
 
 def test_root_action_by_reward_reads_every_sampled_edge():
@@ -146,3 +151,4 @@ def test_root_action_by_reward_reads_every_sampled_edge():
     reward = np.array([5.0, 0.25, 0.75, 0.75])  # edge 0 was never sampled: its 5.0 is stale
     assert T.root_action_by_reward(child, reward) == 2
     assert T.root_action_by_reward(np.full(4, -1, np.int32), reward) == -1
+    assert T.root_action(np.ones(4, np.int64), np.zeros(4), child, reward, 2) == 2  # mode 2

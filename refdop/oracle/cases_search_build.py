@@ -206,7 +206,8 @@ def _rules_differ(c: Case) -> bool:
         one = {**c.inputs, "roots": c.inputs["roots"][k:k + 1], "U": c.inputs["U"][k:k + 1]}
         out = solve(one, c.params)[0]
         eta, vsum = out["tree.eta"][0], out["tree.edge_value_sum"][0]
-        if root_action(eta, vsum, 0) != root_action(eta, vsum, 1):
+        child, reward = out["tree.child"][0], out["tree.edge_reward"][0]
+        if root_action(eta, vsum, child, reward, 0) != root_action(eta, vsum, child, reward, 1):
             return True
     return False
 

@@ -69,7 +69,6 @@ from refdop.search.tree import (
     find_or_add,
     greedy_edge,
     root_action,
-    root_action_by_reward,
     tt_find,
     ucb_scores,
 )
@@ -113,7 +112,7 @@ class Params(NamedTuple):
     absorbing: bool       # the terminal value r / (1 - gamma) (else 0)
     rollout: int          # ROLLOUT_RANDOM, ROLLOUT_Q or ROLLOUT_TREE
     rollout_eps: float
-    root_mode: int        # tree.root_action's mode; ROOT_REWARD: root_action_by_reward
+    root_mode: int        # tree.root_action's mode
     speculate: bool       # module docstring
     fresh: bool           # clear the tree before every decision
     record: bool          # record executed transitions, roll-outs, generated keys, trace
@@ -416,6 +415,5 @@ def search(p, sim, roots, todo, U, q, qr, tree, policy_tree, buf, trace):
         if buf.status[k] == DONE and counters[N_MISS] > misses_before:
             buf.status[k] = MISSED  # speculative: run it again once the rows are in
         buf.explored[k] = n_nodes[0]
-        buf.action[k] = (root_action_by_reward(child[root], edge_reward[root])
-                         if p.root_mode == ROOT_REWARD
-                         else root_action(eta[root], vsum[root], p.root_mode))
+        buf.action[k] = root_action(eta[root], vsum[root], child[root], edge_reward[root],
+                                    p.root_mode)

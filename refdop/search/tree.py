@@ -155,14 +155,19 @@ def clear(tr):
 
 
 @njit(cache=True)
-def root_action(eta_row, value_sum_row, mode):
+def root_action(eta_row, value_sum_row, child_row, reward_row, mode):
     """The action a planner executes after its search, from the root's edges:
 
         mode 0 ('mean'):   argmax_a  sum of returns(root, a) / eta(root, a)   over visited a
         mode 1 ('visits'): argmax_a  eta(root, a), ties broken by the mean return
+        mode 2 ('reward'): root_action_by_reward(child_row, reward_row)
 
-    ties left to the lowest action index; -1 when no edge was visited (a terminal root).
+    eta_row int64 [A], value_sum_row float64 [A], child_row int32 [A], reward_row
+    float64 [A] (mode 2 reads only the last two). Ties left to the lowest action index;
+    -1 when no edge was visited (a terminal root).
     """
+    if mode == 2:
+        return root_action_by_reward(child_row, reward_row)
     best, best_eta, out = -np.inf, -1, -1
     for a in range(eta_row.shape[0]):
         if eta_row[a] == 0:
