@@ -231,7 +231,7 @@ class Nav(Simulator):
         self.obs_shape = (3, obs_size, obs_size)
         self._consts = NavConsts(self.noise, len(self.action_names), reward == "inverse")
         self._cell = obs_size // SIDE
-        self._background = self._draw_targets()
+        self._channels = self._draw_channels()
 
     def jit_kernels(self) -> NavConsts:
         return self._consts
@@ -275,26 +275,31 @@ class Nav(Simulator):
         x0, y0 = c * self._cell + inset, r * self._cell + inset
         return (x0, y0, x0 + self._cell - 1 - inset, y0 + self._cell - 1 - inset)
 
-    def _draw_targets(self, targets=None) -> list[Image.Image]:
-        """One 8-bit picture per channel, each holding its target's border."""
-        out = []
-        for g in self.targets if targets is None else targets:
-            img = Image.new("L", self.obs_shape[1:], 0)
-            ImageDraw.Draw(img).rectangle(self._box(g, 0), outline=255)
-            out.append(img)
+    def _draw_channels(self) -> np.ndarray:
+        """Every picture one channel can show: uint8 [16 target cells, 16 robot cells,
+        S, S], the robot's disc drawn over its target's border (pictures with the robot
+        on another robot's target, never observed, are drawn too: it costs 256 draws)."""
+        S = self.obs_shape[1]
+        out = np.empty((SIDE * SIDE, SIDE * SIDE, S, S), np.uint8)
+        inset = max(1, self._cell // 8)
+        for g in range(SIDE * SIDE):
+            for p in range(SIDE * SIDE):
+                img = Image.new("L", (S, S), 0)
+                draw = ImageDraw.Draw(img)
+                draw.rectangle(self._box(g, 0), outline=255)
+                draw.ellipse(self._box(p, inset), fill=255)
+                out[g, p] = np.asarray(img, np.uint8)
         return out
 
     def observe_u8(self, state) -> np.ndarray:
         """Channel j is drawn on its own: robot j's disc over target j's border, so that no
-        robot's disc covers another robot's target."""
-        same = np.array_equal(state[N_ROBOTS:], self.targets)
-        layers = self._background if same else self._draw_targets(state[N_ROBOTS:])
-        out = np.empty(self.obs_shape, np.uint8)
-        for j in range(N_ROBOTS):
-            img = layers[j].copy()
-            ImageDraw.Draw(img).ellipse(self._box(state[j], max(1, self._cell // 8)), fill=255)
-            out[j] = np.asarray(img, np.uint8)
-        return out
+        robot's disc covers another robot's target. It depends only on (g_j, p_j), so
+        the pictures are drawn once, at construction, and looked up."""
+        return self.observe_batch_u8(np.asarray(state)[None])[0]
+
+    def observe_batch_u8(self, states) -> np.ndarray:
+        s = np.asarray(states, np.int64).reshape(-1, 2 * N_ROBOTS)
+        return self._channels[s[:, N_ROBOTS:], s[:, :N_ROBOTS]]
 
     def render_rgb(self, state, size: int = 256) -> np.ndarray:
         cell = size // SIDE

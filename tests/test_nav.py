@@ -158,3 +158,24 @@ def test_bad_arguments():
         Nav(obs_size=8)
     with pytest.raises(SimulatorError, match="reward"):
         Nav(reward="square")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 15), min_size=6, max_size=6), st.sampled_from([16, 24, 32]))
+def test_looked_up_pictures_equal_pictures_drawn_afresh(state, size):
+    """observe_batch_u8 looks channels up in a table drawn at construction; each must
+    equal channel j drawn directly: target g_j's border, then robot p_j's disc over it."""
+    from PIL import Image, ImageDraw
+
+    sim, cell = Nav(obs_size=size), size // 4
+    s = np.array(state, np.int64)
+    for j in range(3):
+        img = Image.new("L", (size, size), 0)
+        draw = ImageDraw.Draw(img)
+        (gr, gc), (pr, pc), m = divmod(state[3 + j], 4), divmod(state[j], 4), max(1, cell // 8)
+        draw.rectangle((gc * cell, gr * cell, gc * cell + cell - 1, gr * cell + cell - 1),
+                       outline=255)
+        x0, y0 = pc * cell + m, pr * cell + m  # the disc's box: (x0, y0) + cell - 1 - m
+        draw.ellipse((x0, y0, x0 + cell - 1 - m, y0 + cell - 1 - m), fill=255)
+        assert np.array_equal(sim.observe_u8(s)[j], np.asarray(img, np.uint8))
+    assert np.array_equal(sim.observe_batch_u8(np.stack([s, s[::-1]]))[0], sim.observe_u8(s))
