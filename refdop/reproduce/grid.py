@@ -20,6 +20,13 @@ TASKS = algorithms.TASKS
 #: the fastest
 STEP_COST = {"nav": 1, "fetch": 5, "handover": 40}
 DEFAULT_SEEDS = 10
+#: settings the reproduction adds to a task's preset, before --set: the budget curves of
+#: the planners (descents per decision) at the last iteration, where they are affordable.
+#: On handover they would cost about three times the rest of its grid: DOP's planner
+#: draws a picture for every state its roll-outs reach, and 51 descents per decision
+#: (1 + 2 + 3 + 5 + 10 + 30) reach 17 times as many as the default 3.
+GRID_SETS = {"nav": ("eval_budgets=1,2,3,5,10,30",), "fetch": ("eval_budgets=1,2,3,5,10,30",),
+             "handover": ()}
 
 
 @dataclass(frozen=True)
@@ -92,8 +99,9 @@ def _names(values: list[str] | None, what: str) -> list[str] | None:
 
 
 def task_config(task: str, sets: list[str], iterations: int | None) -> cfg.Config:
-    """The task's preset with the --set overrides and --iterations applied, validated."""
-    config = cfg.with_overrides(cfg.preset(task), list(sets))
+    """The task's preset with GRID_SETS, the --set overrides and --iterations applied,
+    validated."""
+    config = cfg.with_overrides(cfg.preset(task), [*GRID_SETS[task], *sets])
     if iterations is not None:
         config = cfg.with_overrides(config, [f"iterations={iterations}"])
     return config
