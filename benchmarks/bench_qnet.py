@@ -110,8 +110,8 @@ def worker_numpy(quick: bool) -> dict:
     back to back, so that a busy machine slows both alike."""
     import numpy as np
 
-    from refdop.agent.dataset import Batch
     from refdop.nn import Adam, QNetwork
+    from refdop.nn.batch import Batch
     from refdop.nn.train import q_update
 
     def build(shape, A, old):

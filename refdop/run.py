@@ -146,7 +146,7 @@ def resolve(args) -> tuple[cfg.Config, list[str], dict]:
         raise RefdopError(f"--seed must be an integer >= 0, got {args.seed}")
     validate.check_seeds(args.seed, args.seeds)
     if args.workers is not None:
-        from refdop.reproduce.executors import check_workers
+        from refdop.experiment.executors import check_workers
 
         check_workers(args.workers)
     return config, algos, params

@@ -9,10 +9,11 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from refdop.agent.dataset import Batch, Dataset
+from refdop.agent.dataset import Dataset
 from refdop.errors import NumericalError, RefdopError
 from refdop.nn import Adam, QNetwork
 from refdop.nn import qnet as qnet_module
+from refdop.nn.batch import Batch
 from refdop.nn.qnet import l2_td_loss, reference_backward, reference_forward
 from refdop.nn.train import check_finite, q_update
 

@@ -17,12 +17,12 @@ from faulthelp import rows
 
 from refdop import algorithms
 from refdop.errors import RefdopError
+from refdop.experiment.executors import LocalExecutor
+from refdop.experiment.unit import Unit, run_unit
 from refdop.reproduce import claims
 from refdop.reproduce.cli import main
-from refdop.reproduce.executors import LocalExecutor
-from refdop.reproduce.grid import TASKS, Unit, make_grid
+from refdop.reproduce.grid import TASKS, make_grid
 from refdop.reproduce.store import Store
-from refdop.reproduce.unit import run_unit
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(os.path.dirname(ROOT), "shared", "paper", "dop_aamas18.tex")

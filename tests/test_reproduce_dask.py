@@ -13,7 +13,7 @@ distributed = pytest.importorskip("distributed")
 from test_reproduce import MINI, baseline, runs_of  # noqa: E402
 
 from refdop.reproduce.cli import main  # noqa: E402
-from refdop.reproduce.executors import DaskExecutor  # noqa: E402
+from refdop.reproduce.cluster import DaskExecutor  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ outputs and every gradient must agree to 1e-10; Adam's parameter trajectory to 1
 import numpy as np
 import pytest
 
-from refdop.agent.dataset import Batch
 from refdop.nn import Adam, QNetwork
 from refdop.nn import layers as L
+from refdop.nn.batch import Batch
 from refdop.nn.fused import conv_pool_backward, conv_pool_forward
 
 torch = pytest.importorskip("torch")

@@ -15,37 +15,13 @@ seen twice is stored twice, so it weighs twice in the loss, as a multiset union)
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 
 from refdop.checks import positive_int
 from refdop.errors import RefdopError
+from refdop.nn.batch import Batch
 from refdop.nn.images import to_float_obs
-
-
-@dataclass(frozen=True)
-class Batch:
-    """A mini-batch of B transitions, ready for QNetwork.td_loss_and_grads.
-
-    Attributes
-    ----------
-    obs : float32 (B, C, H, W) in [0, 1], the image of s_t (== Simulator.observe).
-    actions : int64 (B,), a_t.
-    rewards : float64 (B,), r_{t+1} = r(s_t, a_t, s_{t+1}); kept in float64 because the
-        TD targets are computed in float64.
-    next_obs : float32 (B, C, H, W), the image of s_{t+1}.
-    terminals : bool (B,), s_{t+1} is terminal.
-    """
-
-    obs: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    next_obs: np.ndarray
-    terminals: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.actions)
 
 
 class Dataset:

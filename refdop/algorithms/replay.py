@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from refdop.agent.dataset import Batch
 from refdop.checks import positive_int
 from refdop.errors import RefdopError
+from refdop.nn.batch import Batch
 from refdop.nn.images import to_float_obs
 
 

@@ -7,11 +7,11 @@ algorithm's memory is estimated once (refdop.experiment.memory) and its time bou
 refused in one line, and the runs do not estimate again.
 
 Seeds run on every core by default (`workers=None`), one seed per worker process of
-refdop.reproduce's local executor, each worker with one BLAS thread; as many at once
-as the memory holds, and in this process when the whole sweep is too small to pay for
-starting workers (its time estimate below PARALLEL_MIN_SECONDS). `workers=1` runs in
-this process: the seeds of one algorithm in lockstep (iteration 1 of every seed, then
-iteration 2, ...), in groups of at most LOCKSTEP_BYTES of estimated memory. Each run
+the local executor (refdop.experiment.executors), each worker with one BLAS thread; as
+many at once as the memory holds, and in this process when the whole sweep is too small
+to pay for starting workers (its time estimate below PARALLEL_MIN_SECONDS). `workers=1`
+runs in this process: the seeds of one algorithm in lockstep (iteration 1 of every seed,
+then iteration 2, ...), in groups of at most LOCKSTEP_BYTES of estimated memory. Each run
 is released as soon as its last iteration is written.
 
 Lines are appended as they are made, in an order fixed by the sweep alone: in this
@@ -24,7 +24,7 @@ that iteration; the progress bar moves with every iteration a worker finishes.
 
 Resuming skips a finished run only when its checkpoint (algorithms that learn) is
 sound: present, matching the sha256 recorded next to it, loading, and carrying this
-run's identity (refdop.storage.checkpoints). Any other is recomputed from the seed;
+run's identity (refdop.experiment.checkpoints). Any other is recomputed from the seed;
 the recomputed lines must match the stored ones, digest for digest.
 """
 
@@ -41,9 +41,8 @@ from tqdm import tqdm
 from refdop import algorithms
 from refdop import config as cfg
 from refdop.errors import RefdopError
-from refdop.experiment import memory, report, validate
+from refdop.experiment import checkpoints, memory, report, validate
 from refdop.experiment.harness import Run, make_sim
-from refdop.storage import checkpoints
 from refdop.storage.outdir import MANIFEST, OutDir, identity, write_atomic
 from refdop.storage.results import Record, ResultsFile, make_record
 
@@ -287,7 +286,7 @@ class Sweep:
             for a in self.algos:
                 self._print_rows(a)
             if workers > 1:
-                from refdop.reproduce.seeds import run_parallel
+                from refdop.experiment.seeds import run_parallel
 
                 run_parallel(self, [(a, s) for a, seeds in todo.items() for s in seeds],
                              stored, workers, bar)

@@ -6,7 +6,8 @@
 layers.py holds the reference forward/backward pairs; kernel.py and kernel_grad.py the
 Numba kernels the network runs (one call a forward, one a backward); fused.py the
 earlier BLAS formulation, kept as a second fast path to test and benchmark against;
-train.py Q_theta.UPDATE; checkpoint.py the .npz format.
+batch.py the mini-batches it trains on; train.py Q_theta.UPDATE; checkpoint.py the .npz
+format.
 """
 
 from refdop.nn.adam import Adam

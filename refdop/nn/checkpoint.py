@@ -16,7 +16,7 @@ so a crash never leaves a half-written checkpoint under the real name; `checkpoi
 gives the same bytes without a file, for a worker process to send to the one process
 that writes. A sweep records the file's sha256 next to it, in <name>.sha256
 (`sha256sum -c` format), and `verify_checkpoint` checks both before a resume trusts a
-finished run's checkpoint; which run it belongs to is refdop.storage.checkpoints' check.
+finished run's checkpoint; which run it belongs to is refdop.experiment.checkpoints' check.
 config_json and extra_json are read within refdop.storage.jsonio's bounds.
 """
 

@@ -341,7 +341,7 @@ class QNetwork:
 
         Parameters
         ----------
-        batch : refdop.agent.dataset.Batch (next_obs (B, C, H, W), rewards (B,), terminals (B,))
+        batch : refdop.nn.batch.Batch (next_obs (B, C, H, W), rewards (B,), terminals (B,))
         gamma : discount in [0, 1)
         terminal : "absorbing" (y = r / (1 - gamma) at a terminal s') or "mask" (y = r)
         target_net : Qt; None uses this network
@@ -362,7 +362,7 @@ class QNetwork:
 
         Parameters
         ----------
-        batch : refdop.agent.dataset.Batch with B >= 1 transitions
+        batch : refdop.nn.batch.Batch with B >= 1 transitions
             obs, next_obs (B, C, H, W) float; actions (B,) int; rewards (B,); terminals (B,)
         gamma, terminal, target_net : as in `td_targets`
 

@@ -12,9 +12,9 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from refdop.agent.dataset import Batch, Dataset
 from refdop.errors import NumericalError, RefdopError
 from refdop.nn.adam import Adam
+from refdop.nn.batch import Batch, TrainingSet
 from refdop.nn.qnet import QNetwork
 
 
@@ -94,7 +94,7 @@ def train_steps(net: QNetwork, opt: Adam, batches: Iterable[Batch], *, gamma: fl
     return losses
 
 
-def q_update(net: QNetwork, opt: Adam, dataset: Dataset, *, gamma: float, batch_size: int,
+def q_update(net: QNetwork, opt: Adam, dataset: TrainingSet, *, gamma: float, batch_size: int,
              passes: int, rng: np.random.Generator, terminal: str = "absorbing",
              iteration: int, target_net: QNetwork | None = None,
              tick: Callable[[], None] | None = None) -> dict:

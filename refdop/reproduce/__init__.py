@@ -6,8 +6,9 @@
 
 The grid is the paper's (Fig. 3-5): nav and fetch run the six algorithms, handover
 DOP, vanilla-UCT and Q-CP, each over 10 seeds with the task's preset config. One
-unit of work is one (task, algo, seed) run (`unit.run_unit`); executors run units on
-local processes or on a Dask cluster, and only this client writes files:
+unit of work is one (task, algo, seed) run (refdop.experiment.unit.run_unit), run on
+local processes (refdop.experiment.executors) or on a Dask cluster (cluster.py), and only
+this client writes files:
 
     DIR/manifest.json        the grid's identity, written first (store.py)
     DIR/results.jsonl        every finished run's lines, appended and fsync'd

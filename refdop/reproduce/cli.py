@@ -67,12 +67,8 @@ MAX_RETRIES = 100
 
 
 def make_executor(args):
-    from refdop.reproduce.executors import (
-        DEFAULT_RETRIES,
-        DaskExecutor,
-        LocalExecutor,
-        check_workers,
-    )
+    from refdop.experiment.executors import DEFAULT_RETRIES, LocalExecutor, check_workers
+    from refdop.reproduce.cluster import DaskExecutor
 
     retries = DEFAULT_RETRIES if args.retries is None else args.retries
     if retries < 0:

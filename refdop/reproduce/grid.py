@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from refdop import algorithms
 from refdop import config as cfg
 from refdop.errors import RefdopError
+from refdop.experiment.unit import Unit
 
 TASKS = algorithms.TASKS
 #: the relative cost of one iteration of a task, for the order of the units only: measured
@@ -27,31 +28,6 @@ DEFAULT_SEEDS = 10
 #: (1 + 2 + 3 + 5 + 10 + 30) reach 17 times as many as the default 3.
 GRID_SETS = {"nav": ("eval_budgets=1,2,3,5,10,30",), "fetch": ("eval_budgets=1,2,3,5,10,30",),
              "handover": ()}
-
-
-@dataclass(frozen=True)
-class Unit:
-    """One unit of work: one (task, algo, seed) run with its full config
-    (refdop.algorithms.run_config: Config's keys and the algorithm's own parameters).
-    `vouched`: its client checked its memory for every worker at once (local workers);
-    False where the client cannot know the workers' memory (a Dask cluster)."""
-
-    task: str
-    algo: str
-    seed: int
-    config: dict = field(hash=False)
-    vouched: bool = field(default=False, compare=False)
-
-    @property
-    def key(self) -> tuple[str, str, int]:
-        return (self.task, self.algo, self.seed)
-
-    @property
-    def iterations(self) -> int:
-        return int(self.config["iterations"])
-
-    def __str__(self) -> str:
-        return f"{self.task} {self.algo} seed {self.seed}"
 
 
 @dataclass(frozen=True)

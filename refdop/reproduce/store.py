@@ -2,14 +2,14 @@
 
 Only the client writes here, through refdop.storage: the directory, its lock, its
 temporary files and the manifest's frame (refdop.storage.outdir.OutDir), the lines
-(refdop.storage.results), the checkpoints and their digests (refdop.storage.checkpoints).
-A finished unit is saved as: its checkpoint first (written to a temporary name and
-renamed, with its digest), then its lines, each appended and fsync'd, one after the
-other. A run is done when every iteration is in results.jsonl and, for an algorithm
-that checkpoints, its checkpoint verifies and carries the run's identity, so a sweep
-killed at any point resumes by re-running exactly the runs that are not done. A
-re-run's lines that were already stored are checked against them by digest and not
-written again: no run is ever duplicated.
+(refdop.storage.results); the checkpoints and their digests through
+refdop.experiment.checkpoints. A finished unit is saved as: its checkpoint first
+(written to a temporary name and renamed, with its digest), then its lines, each
+appended and fsync'd, one after the other. A run is done when every iteration is in
+results.jsonl and, for an algorithm that checkpoints, its checkpoint verifies and
+carries the run's identity, so a sweep killed at any point resumes by re-running exactly
+the runs that are not done. A re-run's lines that were already stored are checked
+against them by digest and not written again: no run is ever duplicated.
 
 manifest.json, written before anything else:
 
@@ -40,8 +40,10 @@ import os
 
 from refdop import __version__
 from refdop.errors import RefdopError
-from refdop.reproduce.grid import Grid, Unit
-from refdop.storage import checkpoints, jsonio, schema
+from refdop.experiment import checkpoints
+from refdop.experiment.unit import Unit
+from refdop.reproduce.grid import Grid
+from refdop.storage import jsonio, schema
 from refdop.storage.files import append_bytes, read_bytes, truncate
 from refdop.storage.outdir import OutDir, first_difference, identity
 from refdop.storage.results import ResultsFile, Stored, parse_line
@@ -192,7 +194,7 @@ class Store:
         return os.path.join(self.checkpoints, f"{unit.task}-{unit.algo}-seed{unit.seed}.npz")
 
     def checkpoint_problem(self, unit: Unit) -> str | None:
-        """What is wrong with a unit's checkpoint (refdop.storage.checkpoints), or None."""
+        """What is wrong with a unit's checkpoint (refdop.experiment.checkpoints), or None."""
         ident = checkpoints.run_identity(unit.task, unit.algo, unit.seed, unit.config)
         return checkpoints.problem(self.checkpoint_path(unit), ident)
 

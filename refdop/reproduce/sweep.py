@@ -24,12 +24,12 @@ from tqdm import tqdm
 
 from refdop import algorithms
 from refdop.errors import RefdopError
+from refdop.experiment.unit import Unit, run_unit
 from refdop.reproduce import judge, writer
 from refdop.reproduce.figures import task_figures
-from refdop.reproduce.grid import Grid, Unit
+from refdop.reproduce.grid import Grid
 from refdop.reproduce.stats import Series, series
 from refdop.reproduce.store import Store, task_sim
-from refdop.reproduce.unit import run_unit
 
 
 class Reproduction:

@@ -29,7 +29,7 @@ a sweep's identity (manifest.json of `refdop.run`, and each task of a reproducti
 
 The manifests' frames (format, format_version, digest), units.jsonl and
 invocations.jsonl, and the identity a checkpoint carries are described where they are
-written (refdop.storage.outdir, refdop.reproduce.store, refdop.storage.checkpoints).
+written (refdop.storage.outdir, refdop.reproduce.store, refdop.experiment.checkpoints).
 """
 
 from __future__ import annotations

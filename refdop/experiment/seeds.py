@@ -2,14 +2,14 @@
 
     run_parallel(sweep, pairs, stored, workers, bar)
 
-The runs go to the local executor of refdop.reproduce (executors.LocalExecutor, one BLAS
-thread per worker) as units (unit.run_unit). A unit sends each iteration's line as
-it is made but the last, which comes with the checkpoint; the client, which alone
-writes, appends them in the sweep's order (`InOrder`): (algo, seed, iteration) in the
-order of `pairs`, a line waiting until every line before it is written. So a kill
-leaves a prefix of that order, and the same sweep with any number of workers writes
-the same file. What waits is only lines (a few kB each), at most those of the runs
-that finish before the oldest one still running.
+The runs go to the local executor (executors.LocalExecutor, one BLAS thread per worker)
+as units (unit.run_unit). A unit sends each iteration's line as it is made but the last,
+which comes with the checkpoint; the client, which alone writes, appends them in the
+sweep's order (`InOrder`): (algo, seed, iteration) in the order of `pairs`, a line
+waiting until every line before it is written. So a kill leaves a prefix of that order,
+and the same sweep with any number of workers writes the same file. What waits is only
+lines (a few kB each), at most those of the runs that finish before the oldest one still
+running.
 """
 
 from __future__ import annotations
@@ -17,9 +17,8 @@ from __future__ import annotations
 import contextlib
 
 from refdop.errors import INPUT_ERRORS, RefdopError
-from refdop.reproduce.executors import DEFAULT_RETRIES, LocalExecutor, Message
-from refdop.reproduce.grid import Unit
-from refdop.reproduce.unit import UnitResult, run_unit
+from refdop.experiment.executors import DEFAULT_RETRIES, LocalExecutor, Message
+from refdop.experiment.unit import Unit, UnitResult, run_unit
 from refdop.storage.results import Record
 
 

@@ -1,28 +1,22 @@
-"""Where units of work run: local worker processes, or an existing Dask cluster.
+"""Where units of work run in local worker processes: the executor of refdop.run's seeds
+and of refdop.reproduce on one machine (refdop.reproduce.cluster runs them on Dask).
 
-Both executors take a module-level function and a list of items, and yield one
+An executor takes a module-level function and a list of items, and yields one
 `Outcome` per item as it finishes, in completion order, to the client, which alone
-writes files. A worker process that dies loses only the units it was running:
+writes files. A worker process that dies loses only the units it was running.
 
-- local (concurrent.futures.ProcessPoolExecutor): a dead worker breaks the pool, so
-  the pool is rebuilt and the units that were in flight are submitted again, each at
-  most `retries` times. Only `workers` units are in flight at once, so a unit that
-  is merely queued is never charged for another unit's crash. An exception raised by
-  a unit is its outcome (runs are deterministic: trying again would raise again).
-  With `messages=True`, a unit may `send()` payloads to the client while it runs
-  (refdop.run's seeds send each iteration's line), yielded as `Message`s. The workers
-  die with their client: on Linux the fork server asks the kernel for SIGKILL when the
-  client dies, and each worker for SIGKILL when the fork server dies (prctl
-  PR_SET_PDEATHSIG; the fork server would otherwise live on, as every worker holds its
-  "client alive" pipe). Workers ignore SIGINT (Ctrl-C reaches the whole process group;
-  the client alone answers it), and an interrupted client terminates them before it
-  returns.
-- Dask (distributed.Client): every unit is submitted with `retries=retries`, which
-  re-runs a unit that raised; a unit whose worker died is rescheduled by the scheduler
-  itself, up to its `distributed.scheduler.allowed-failures` times (default 3, set
-  where the scheduler starts, see docs/reproduce.md). Should the client lose the
-  scheduler for a moment (Dask then cancels every future), the unfinished units are
-  submitted again once it has reconnected, each at most `retries` times.
+The local one (concurrent.futures.ProcessPoolExecutor): a dead worker breaks the pool,
+so the pool is rebuilt and the units that were in flight are submitted again, each at
+most `retries` times. Only `workers` units are in flight at once, so a unit that is
+merely queued is never charged for another unit's crash. An exception raised by a unit
+is its outcome (runs are deterministic: trying again would raise again). With
+`messages=True`, a unit may `send()` payloads to the client while it runs (refdop.run's
+seeds send each iteration's line), yielded as `Message`s. The workers die with their
+client: on Linux the fork server asks the kernel for SIGKILL when the client dies, and
+each worker for SIGKILL when the fork server dies (prctl PR_SET_PDEATHSIG; the fork
+server would otherwise live on, as every worker holds its "client alive" pipe). Workers
+ignore SIGINT (Ctrl-C reaches the whole process group; the client alone answers it),
+and an interrupted client terminates them before it returns.
 """
 
 from __future__ import annotations
@@ -33,8 +27,6 @@ import os
 import queue as queues
 import signal
 import sys
-import time
-import uuid
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -45,7 +37,6 @@ from typing import Any
 from refdop.errors import RefdopError
 
 DEFAULT_RETRIES = 3
-CLUSTER_EXTRA = 'pip install -e ".[cluster]"'
 THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -113,7 +104,7 @@ def one_line(exc: BaseException) -> str:
 
 #: what the fork server imports once, so that each worker process starts warm; this
 #: module first, so that the fork server is bound to its client before the slow imports
-PRELOAD = ["refdop.reproduce.executors", "numpy", "numba", "refdop.reproduce.unit",
+PRELOAD = ["refdop.experiment.executors", "numpy", "numba", "refdop.experiment.unit",
            "refdop.experiment.harness",
            "refdop.algorithms.dop", "refdop.algorithms.uct", "sims.nav", "sims.fetch",
            "sims.handover"]
@@ -242,119 +233,3 @@ def _stop(pool: ProcessPoolExecutor) -> None:
     for p in procs:
         p.join(timeout=5)
 
-
-#: the schemes a Dask scheduler listens on, and which a client here can reach
-SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
-
-
-def check_address(address) -> tuple[str, str, int]:
-    """(scheme, host, port) of a scheduler address such as tcp://host:8786, or one line."""
-    example = "e.g. tcp://127.0.0.1:8786"
-    if not isinstance(address, str) or not address.strip():
-        raise RefdopError(f"--scheduler must be the address of a Dask scheduler ({example}), "
-                          f"got {address!r}")
-    scheme, sep, rest = address.partition("://")
-    if not sep:
-        scheme, rest = "tcp", address
-    if scheme == "inproc":
-        raise RefdopError(f"--scheduler {address!r}: an inproc address names a scheduler "
-                          f"inside one process; give a running scheduler's address ({example})")
-    if scheme not in SCHEMES:
-        raise RefdopError(f"--scheduler {address!r}: unknown scheme {scheme!r}; use one of "
-                          f"{', '.join(SCHEMES)} ({example})")
-    host, colon, port = rest.rpartition(":")
-    host = host.strip("[]")
-    if not colon or not host or "/" in host or not port.isdigit() or \
-            not 1 <= int(port) <= 65535:
-        raise RefdopError(f"--scheduler {address!r}: needs a host and a port in [1, 65535] "
-                          f"({example})")
-    return scheme, host, int(port)
-
-
-def _reachable(address: str, host: str, port: int, timeout: float) -> None:
-    """One line at once when nothing listens at host:port (rather than Dask's timeout)."""
-    import socket
-
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            pass
-    except OSError as exc:
-        raise RefdopError(f"cannot reach the Dask scheduler at {address!r} "
-                          f"({exc.strerror or one_line(exc)}); start it, or check the "
-                          "address") from None
-
-
-class DaskExecutor:
-    """Units on the Dask cluster whose scheduler listens at `address`."""
-
-    def __init__(self, address: str, retries: int = DEFAULT_RETRIES, timeout: float = 15.0):
-        scheme, host, port = check_address(address)
-        try:
-            import distributed
-        except ImportError:
-            raise RefdopError("--scheduler needs Dask.distributed, an optional extra: "
-                              f"{CLUSTER_EXTRA}") from None
-        if scheme != "ucx":
-            _reachable(address, host, port, min(timeout, 5.0))
-        self._as_completed = distributed.as_completed
-        try:
-            self.client = distributed.Client(address, timeout=timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise RefdopError(f"cannot reach the Dask scheduler at {address!r} "
-                              f"({one_line(exc)})") from None
-        self.address, self.retries = address, retries
-
-    def describe(self) -> str:
-        workers = self.client.scheduler_info().get("workers", {})
-        threads = sum(w.get("nthreads", 0) for w in workers.values())
-        return (f"Dask scheduler {self.address} ({len(workers)} worker(s), {threads} "
-                f"thread(s))")
-
-    def _submit(self, fn: Callable, item, priority: int):
-        key = f"refdop-{'-'.join(str(item).split())}-{uuid.uuid4().hex[:8]}"
-        return self.client.submit(fn, item, key=key, pure=False, retries=self.retries,
-                                  priority=priority)
-
-    def _connected(self, timeout: float = 60.0) -> bool:
-        """Wait until the client is connected to the scheduler again (it reconnects by
-        itself after losing the connection); False when it does not within `timeout`."""
-        deadline = time.monotonic() + timeout
-        while self.client.status != "running":
-            if self.client.status in ("closing", "closed") or time.monotonic() > deadline:
-                return False
-            time.sleep(0.1)
-        return True
-
-    def run(self, fn: Callable, items: list) -> Iterator[Outcome]:
-        from concurrent.futures import CancelledError
-
-        futures = {self._submit(fn, item, len(items) - k): item  # in the order given
-                   for k, item in enumerate(items)}
-        tries: Counter = Counter()
-        pending = self._as_completed(list(futures), loop=self.client.loop)
-        try:
-            for fut in pending:
-                item = futures.pop(fut)
-                try:
-                    value = fut.result()
-                except CancelledError as exc:
-                    # The client lost the scheduler for a moment, which cancels every
-                    # future: submit the unit again once the client is back.
-                    tries[item] += 1
-                    if tries[item] <= self.retries and self._connected():
-                        new = self._submit(fn, item, 0)
-                        futures[new] = item
-                        pending.add(new)
-                    else:
-                        yield Outcome(item, error=one_line(exc))
-                except Exception as exc:  # raised retries+1 times, or killed its workers
-                    yield Outcome(item, error=one_line(exc))
-                else:
-                    yield Outcome(item, value)
-                fut.release()
-        finally:
-            for fut in futures:  # an interrupted client: free the cluster of its units
-                fut.cancel()
-
-    def close(self) -> None:
-        self.client.close()

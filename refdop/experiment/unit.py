@@ -4,7 +4,7 @@
 `refdop.reproduce` and for the seeds `refdop.run` spreads over its cores. It writes no
 file: it returns the run's results lines (refdop.storage.results.Record) and the bytes
 of its checkpoint, and the client alone appends and saves them. While it runs, it
-sends each iteration's line but the last to the client (refdop.reproduce.executors.send,
+sends each iteration's line but the last to the client (refdop.experiment.executors.send,
 a no-op where nobody listens), so that the client can write it, print the table and
 move the progress bar as the run goes; the last comes with the checkpoint, which is
 saved first. It is a plain module-level function of an installed package, so it
@@ -23,9 +23,32 @@ import json
 import os
 import socket
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from refdop.reproduce.grid import Unit
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of work: one (task, algo, seed) run with its full config
+    (refdop.algorithms.run_config: Config's keys and the algorithm's own parameters).
+    `vouched`: its client checked its memory for every worker at once (local workers);
+    False where the client cannot know the workers' memory (a Dask cluster)."""
+
+    task: str
+    algo: str
+    seed: int
+    config: dict = field(hash=False)
+    vouched: bool = field(default=False, compare=False)
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        return (self.task, self.algo, self.seed)
+
+    @property
+    def iterations(self) -> int:
+        return int(self.config["iterations"])
+
+    def __str__(self) -> str:
+        return f"{self.task} {self.algo} seed {self.seed}"
 
 
 @dataclass(frozen=True)
@@ -61,10 +84,9 @@ def run_unit(unit: Unit) -> UnitResult:
     """Run `unit` to its last iteration and return its lines and checkpoint."""
     from refdop import algorithms
     from refdop import config as cfg
-    from refdop.experiment import memory
+    from refdop.experiment import checkpoints, memory
+    from refdop.experiment.executors import send
     from refdop.experiment.harness import Run
-    from refdop.reproduce.executors import send
-    from refdop.storage import checkpoints
     from refdop.storage.results import make_record
 
     t0, c0 = time.perf_counter(), time.process_time()
