@@ -1,7 +1,8 @@
 """The main job's wall time: `python -m refdop.run nav`, cold and warm, one worker and every
 core, and the paper's three-algorithm comparison.
 
-    python benchmarks/bench_main.py [--runs 2] [--no-compare] [-- extra refdop.run args]
+    python benchmarks/bench_main.py [--runs 2] [--no-compare] [--baseline DIR]
+                                    [-- extra refdop.run args]
 
 Runs the default main job in fresh interpreters: first with an empty NUMBA_CACHE_DIR
 (cold: every kernel compiles), then with that cache filled (warm), once with the default
@@ -12,6 +13,11 @@ training, the planner evaluation and the policy evaluation, from the `timing` fi
 results.jsonl (CPU seconds summed over the seeds); the rest of the CPU time (imports, JIT
 loading, figure, checkpoints, worker start-up) is reported as overhead. Also checks that
 the two warm runs wrote the same results (timing aside).
+
+With --baseline DIR (a checkout of an earlier commit, e.g. `git worktree add DIR REV`),
+the same sequential job also runs from DIR's code (PYTHONPATH=DIR, its own warm cache),
+and each part of the split is printed beside the baseline's as a ratio: the planner
+evaluation must not get slower than it was.
 """
 
 from __future__ import annotations
@@ -29,13 +35,17 @@ BUDGET = {"cold": 20.0, "warm": 12.0, "warm, --workers 1": 12.0, "comparison": 9
 COMPARISON = ["--algo", "vanilla-uct,random-uct,dop"]
 
 
-def run_once(cache: str, out: str, extra: list[str]) -> tuple[float, float]:
-    """(wall seconds, CPU seconds of the run and its worker processes)."""
+def run_once(cache: str, out: str, extra: list[str], code: str | None = None
+             ) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of the run and its worker processes); `code`: run the
+    refdop checkout in that directory instead of the installed one."""
     env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+    if code is not None:
+        env["PYTHONPATH"] = code
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "refdop.run", "nav", "--quiet", "--out", out, *extra],
-                   env=env, check=True)
+                   env=env, check=True, cwd=code)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -74,13 +84,42 @@ def report(name: str, wall: float, cpu: float, parts: dict | None) -> None:
               f"overhead (imports, JIT load, figure, checkpoints) {rest}")
 
 
+def baseline_split(code: str, tmp: str, runs: int, extra: list[str]) -> tuple:
+    """The best of `runs` warm sequential runs of the checkout `code` (its CLI may predate
+    --workers: an earlier main job ran its seeds in one process): (wall, split, metrics)."""
+    cache = os.path.join(tmp, "baseline-cache")
+    run_once(cache, os.path.join(tmp, "baseline-warm-up"), extra, code)
+    best = None
+    for k in range(runs):
+        out = os.path.join(tmp, f"baseline-{k}")
+        wall, _ = run_once(cache, out, extra, code)
+        if best is None or wall < best[0]:
+            best = (wall, split(out), metrics(out))
+    return best
+
+
+def compare_baseline(code: str, base: tuple, ours: tuple) -> None:
+    (b_wall, b_parts, b_metrics), (wall, _, parts, mine) = base, ours
+    print(f"  against the baseline {code} (sequential, warm): wall {wall:.1f} s against "
+          f"{b_wall:.1f} s, ratio {wall / b_wall:.2f}; results "
+          f"{'identical' if mine == b_metrics else 'different'} (timing aside)")
+    for k, name in (("search", "training search"), ("train", "network training"),
+                    ("eval_planner", "planner evaluation"),
+                    ("eval_policy", "policy evaluation")):
+        ratio = parts[k] / b_parts[k] if b_parts[k] else float("nan")
+        print(f"      {name:<19} {parts[k]:6.1f} s against {b_parts[k]:6.1f} s   "
+              f"ratio {ratio:.2f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=2, help="warm runs (the best is reported)")
     p.add_argument("--no-compare", action="store_true", help="skip the three-algorithm run")
+    p.add_argument("--baseline", metavar="DIR", help="a checkout of an earlier commit to "
+                   "compare the sequential job's split with")
     p.add_argument("extra", nargs="*", help="extra arguments for refdop.run")
     args = p.parse_args()
-    compare = None
+    compare = base = None
     with tempfile.TemporaryDirectory() as tmp:
         cache = os.path.join(tmp, "numba-cache")
         cold = run_once(cache, os.path.join(tmp, "cold"), args.extra)
@@ -96,6 +135,8 @@ def main() -> None:
         if not args.no_compare:
             out = os.path.join(tmp, "compare")
             compare = (*run_once(cache, out, [*COMPARISON, *args.extra]), split(out))
+        if args.baseline:
+            base = baseline_split(os.path.abspath(args.baseline), tmp, args.runs, args.extra)
     print(f"python -m refdop.run nav (the default main job), fresh interpreters, "
           f"{os.cpu_count()} cores")
     report("cold", *cold, None)
@@ -108,6 +149,8 @@ def main() -> None:
     if compare is not None:
         wall, cpu, parts = compare
         report("comparison", wall, cpu, parts)
+    if base is not None:
+        compare_baseline(args.baseline, base, one)
 
 
 if __name__ == "__main__":
