@@ -13,3 +13,27 @@ from hypothesis import settings  # noqa: E402
 
 settings.register_profile("refdop", derandomize=True, deadline=None, database=None)
 settings.load_profile("refdop")
+
+
+# A whole-suite run on a fresh checkout spends minutes compiling Numba kernels. The
+# warm-up (refdop/warmup.py) compiles them on the second core meanwhile, handover's and
+# fetch's first, which the tests reach after nav's; both write the same cache.
+_WARMUP = []
+
+
+def pytest_collection_finish(session):
+    import subprocess
+
+    if (len(session.items) < 200 or os.environ.get("NUMBA_DISABLE_JIT") == "1"
+            or os.environ.get("REFDOP_TEST_WARMUP") == "0"):
+        return
+    _WARMUP.append(subprocess.Popen(
+        [sys.executable, "-m", "refdop.warmup", "--quiet"], stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, cwd=os.path.dirname(os.path.dirname(__file__))))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    for proc in _WARMUP:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()

@@ -276,9 +276,13 @@ def _trace_step(tr, d, h, n, value, eta_before, mask, expanded, scores, a, s2, r
     """Record a committed step (Trace); `backed` replays the backup's arithmetic."""
     i = h - 1
     tr.node[d, i], tr.action[d, i], tr.r[d, i], tr.t[d, i] = n, a, r, t
-    tr.value[d, i, :], tr.eta[d, i, :], tr.mask[d, i, :] = value, eta_before, mask
-    tr.expanded[d, i, :], tr.scores[d, i, :], tr.s2[d, i, :], tr.G[d, i, :] = (
-        expanded, scores, s2, G)
+    copy_into(tr.value[d, i], value)  # loops: a slice assignment would compile
+    copy_into(tr.eta[d, i], eta_before)  # NumPy's broadcast and its error messages
+    copy_into(tr.mask[d, i], mask)
+    copy_into(tr.expanded[d, i], expanded)
+    copy_into(tr.scores[d, i], scores)
+    copy_into(tr.s2[d, i], s2)
+    copy_into(tr.G[d, i], G)
     g = G.copy()
     for k in range(h - 1, -1, -1):
         for j in range(g.shape[0]):
