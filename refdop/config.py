@@ -114,8 +114,10 @@ class Config(Validated):
     eval_horizon: int = _f(20, "steps of each greedy evaluation episode", lo=1)
     obs_size: int = _f(0, "side of the square observation image in pixels; 0 keeps the "
                        "simulator's own default (nav 16, fetch and handover 32)", lo=0)
-    nav_reward: str = _f("linear", "nav's shaped reward: 'linear' 1 - D/18 or 'inverse' "
-                         "1/(1 + D) (PAPER_NOTES.md)", choices=("linear", "inverse"))
+    nav_reward: str = _f("linear", "nav's reward: the paper's shaped 'linear' 1 - D/18 or "
+                         "'inverse' 1/(1 + D) (PAPER_NOTES.md), or 'sparse' 1 at the goal "
+                         "and 0 elsewhere (not the paper's: docs/study-sparse-nav.md)",
+                         choices=("linear", "inverse", "sparse"))
     eval_planner: bool = _f(True, "also evaluate each algorithm as a planner: it acts "
                             "through its own search at every step (Sec. 4.1)")
     eval_descents: int = _f(3, "descents of each planner-evaluation search, one fresh search "

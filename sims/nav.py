@@ -64,7 +64,13 @@ explains why we read that as a linear fall rather than 1 / (1 + D).) With
 
     r(s, a, s') = 1 / (1 + D(s'))
 
-also in (0, 1] and 1 exactly at the goal.
+also in (0, 1] and 1 exactly at the goal. With `reward="sparse"` (not the paper's; an
+extra reading, docs/study-sparse-nav.md) the reward is paid at the goal only,
+
+    r(s, a, s') = 1 if D(s') = 0 (every robot on its target), else 0,
+
+so that the reward says nothing on the way: a planner must look ahead as many steps
+as the goal is away to tell one action from another.
 
 ## Starting State (Delta)
 Targets are fixed (`targets`, default squares 15, 12, 3: each robot crosses the
@@ -79,7 +85,8 @@ truncation inside the simulator; callers cap episode lengths themselves.
 `noise` (default 0.05), `targets` (three distinct squares), `obs_size` (a
 multiple of 4, at least 16, default 16: the paper gives no size, and 16 pixels train
 the Q-network 4x faster than 32 and learn as well, PAPER_NOTES.md; below 16 a cell is
-too small for Pillow to draw a disc), `reward` ('linear', the default, or 'inverse').
+too small for Pillow to draw a disc), `reward` ('linear', the default, 'inverse' or
+'sparse').
 """
 
 from __future__ import annotations
@@ -96,18 +103,22 @@ from sims.errors import SimulatorError
 N_ROBOTS = 3
 SIDE = 4
 D_MAX = 18  # largest D(s): three robots, six steps each
-REWARDS = ("linear", "inverse")  # r = 1 - D / D_MAX, or r = 1 / (1 + D)
+REWARDS = ("linear", "inverse", "sparse")  # r = 1 - D / D_MAX, 1 / (1 + D), or [D == 0]
+# The reward kernel's mode codes, REWARDS.index(name): the kernel compares literals (a
+# cached kernel must not read module globals), so these must not be renumbered.
+REWARD_LINEAR, REWARD_INVERSE, REWARD_SPARSE = 0, 1, 2
 MOVES = ("noop", "up", "down", "right", "left")
 COLOURS = ((220, 50, 47), (38, 160, 60), (38, 110, 220))  # red, green, blue for people
 
 
 class NavConsts(NamedTuple):
     """The constants of nav's kernels (sims.base): the noise, the number of joint
-    actions (125) and the reward reading (`inverse`: 1 / (1 + D), else 1 - D / 18)."""
+    actions (125) and the reward reading's code (`reward`: REWARD_LINEAR 1 - D / 18,
+    REWARD_INVERSE 1 / (1 + D), REWARD_SPARSE 1 at the goal, else 0)."""
 
     noise: float
     n_actions: int
-    inverse: bool
+    reward: int
 
 
 # The kernels hard-code the 4x4 grid and the three robots (// 4, % 4, // 5, % 5 by
@@ -166,9 +177,15 @@ def distance(p, g):
 
 
 @njit(cache=True)
-def reward_of_distance(dist, inverse):
-    """r(s') of the module docstring from D(s'): 1 - D / 18, or 1 / (1 + D) if inverse."""
-    return 1.0 / (1.0 + dist) if inverse else 1.0 - dist / 18.0  # 18 = D_MAX
+def reward_of_distance(dist, mode):
+    """r(s') of the module docstring (Sec. 4.2) from D(s'), by reading `mode`:
+    1 - D / 18 (0, REWARD_LINEAR), 1 / (1 + D) (1, REWARD_INVERSE), or 1 if D = 0
+    else 0 (2, REWARD_SPARSE)."""
+    if mode == 1:
+        return 1.0 / (1.0 + dist)
+    if mode == 2:
+        return 1.0 if dist == 0 else 0.0
+    return 1.0 - dist / 18.0  # 18 = D_MAX
 
 
 @njit(cache=True)
@@ -182,7 +199,7 @@ def nav_step(consts, state, a, u0, u1, out):
     out[0], out[1], out[2] = d0, d1, d2
     out[3], out[4], out[5] = state[3], state[4], state[5]
     dist = distance(d0, state[3]) + distance(d1, state[4]) + distance(d2, state[5])
-    return reward_of_distance(dist, consts.inverse), dist == 0
+    return reward_of_distance(dist, consts.reward), dist == 0
 
 
 @njit(cache=True)
@@ -229,7 +246,7 @@ class Nav(Simulator):
         self.action_names = tuple(action_name(a) for a in range(5 ** N_ROBOTS))
         self.state_shape = (2 * N_ROBOTS,)
         self.obs_shape = (3, obs_size, obs_size)
-        self._consts = NavConsts(self.noise, len(self.action_names), reward == "inverse")
+        self._consts = NavConsts(self.noise, len(self.action_names), REWARDS.index(reward))
         self._cell = obs_size // SIDE
         self._channels = self._draw_channels()
 
@@ -245,7 +262,7 @@ class Nav(Simulator):
 
     def reward(self, state) -> float:
         """r(s) of the module docstring, for a state reached by a step."""
-        return float(reward_of_distance(distance_sum(state), self.reward_mode == "inverse"))
+        return float(reward_of_distance(distance_sum(state), self._consts.reward))
 
     # --- the state space ------------------------------------------------------------------
     @property

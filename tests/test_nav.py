@@ -1,9 +1,11 @@
-"""Navigation (Sec. 4.2): nav's own rules, its collisions, its reward and its pictures.
+"""Navigation (Sec. 4.2): nav's own rules, its collisions, its rewards and its pictures;
+the sparse reward (an extra reading) through the exact solver and the harness too.
 
 What every simulator promises (determinism, noise, keys, JIT parity, errors) is in
 tests/test_sims_contract.py.
 """
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -11,8 +13,26 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from refdop import config as cfg
+from refdop import exact
+from refdop.agent.policy import RandomPolicy
+from refdop.agent.reference import OneStepPlanner, OptimalPlanner
+from refdop.experiment.evaluate import evaluate
+from refdop.experiment.harness import make_sim, run_algorithm
+from refdop.seeding import make_streams
 from sims.errors import SimulatorError
-from sims.nav import Nav, action_name, distance_sum, resolve
+from sims.nav import (
+    REWARD_INVERSE,
+    REWARD_LINEAR,
+    REWARD_SPARSE,
+    REWARDS,
+    Nav,
+    action_name,
+    distance_sum,
+    nav_step,
+    resolve,
+    reward_of_distance,
+)
 
 SIM = Nav()
 QUIET = Nav(noise=0.0)
@@ -179,3 +199,103 @@ def test_looked_up_pictures_equal_pictures_drawn_afresh(state, size):
         draw.ellipse((x0, y0, x0 + cell - 1 - m, y0 + cell - 1 - m), fill=255)
         assert np.array_equal(sim.observe_u8(s)[j], np.asarray(img, np.uint8))
     assert np.array_equal(sim.observe_batch_u8(np.stack([s, s[::-1]]))[0], sim.observe_u8(s))
+
+
+# --- the sparse reward (an extra reading, not the paper's: docs/study-sparse-nav.md) ------
+SPARSE = Nav(reward="sparse")
+
+
+def python(kernel):
+    """A jitted kernel's body as Python (under NUMBA_DISABLE_JIT=1 it is that already)."""
+    return getattr(kernel, "py_func", kernel)
+
+
+def test_reward_kernel_of_every_reading_at_every_distance():
+    """reward_of_distance for D = 0..18 by each reading's formula, jitted and as Python
+    (its py_func) alike: sparse pays 1 at D = 0 and 0 at every other D."""
+    want = {REWARD_LINEAR: lambda d: 1.0 - d / 18.0, REWARD_INVERSE: lambda d: 1 / (1 + d),
+            REWARD_SPARSE: lambda d: float(d == 0)}
+    assert [REWARDS[m] for m in want] == ["linear", "inverse", "sparse"]
+    for mode, formula in want.items():
+        for d in range(19):
+            assert reward_of_distance(d, mode) == python(reward_of_distance)(d, mode)
+            assert reward_of_distance(d, mode) == formula(d), (REWARDS[mode], d)
+
+
+def test_sparse_reward_is_one_exactly_at_the_goal():
+    """Nav.reward and a noise-free step from every placement, under three actions: r = 1
+    where every robot is on its target (the step's terminal flag), else 0. Action 97
+    (down/left/right) reaches the goal from 2^3 placements (each robot on its target,
+    where the move runs off the grid, or one square back), noop from the goal only."""
+    every = SPARSE.all_states()
+    goal = np.all(every[:, :3] == every[:, 3:], axis=1)
+    assert goal.sum() == 1
+    assert [SPARSE.reward(s) for s in every] == [float(g) for g in goal]
+    quiet = Nav(noise=0.0, reward="sparse")
+    entered = []
+    for a in (0, 2 + 5 * 4 + 25 * 3, 124):
+        s2, r, term = quiet.step_batch_uniforms(every, np.full(len(every), a),
+                                                np.full((len(every), 2), 0.5))
+        d = np.array([distance_sum(s) for s in s2])
+        np.testing.assert_array_equal(r, (d == 0).astype(float))
+        np.testing.assert_array_equal(term, d == 0)
+        entered.append(int(r.sum()))
+    assert entered == [1, 8, 0]
+
+
+def test_sparse_step_kernel_equals_its_python_body():
+    """nav_step under the sparse reading's constants, jitted (step_batch_uniforms) and its
+    py_func, bit for bit on noisy and noise-free steps from random placements."""
+    rng = np.random.default_rng(11)
+    every = SPARSE.all_states()
+    states = every[rng.integers(0, len(every), 400)]
+    actions, u = rng.integers(0, 125, 400), rng.random((400, 2))
+    u[::4, 0] *= SPARSE.noise
+    nxt, r, term = SPARSE.step_batch_uniforms(states, actions, u)
+    consts, out = SPARSE.jit_kernels(), np.empty(6, np.int64)
+    assert consts.reward == REWARD_SPARSE
+    for k in range(len(states)):
+        rk, tk = python(nav_step)(consts, states[k], int(actions[k]), u[k, 0], u[k, 1], out)
+        assert (np.array_equal(out, nxt[k]), rk, tk) == (True, r[k], term[k])
+
+
+def test_exact_solution_under_the_sparse_reward_by_hand():
+    """Without noise, from a state whose goal is k steps away along a collision-free path
+    (one robot off its target, k = 1 or 2), Q*_gamma's best value is gamma^(k-1) / (1 -
+    gamma) (absorbing goal, Eq. 1's target) and the 20-step optimum V_20 = 21 - k (the goal
+    pays 1 at each step from the k-th)."""
+    quiet = Nav(noise=0.0, reward="sparse")
+    g = quiet.targets  # 15, 12, 3
+    one, two = np.r_[14, g[1:], g], np.r_[13, g[1:], g]  # robot 0 one, two squares left
+    sol = exact.solve(quiet, gamma=0.8, terminal="absorbing", horizon=20)
+    best = sol.q_star.rows(np.stack([one, two])).max(axis=1)
+    np.testing.assert_allclose(best, [1 / 0.2, 0.8 / 0.2], atol=1e-8)
+    v = sol.finite.values[20, sol.finite.table.index(np.stack([one, two]))]
+    np.testing.assert_allclose(v, [20.0, 19.0], atol=1e-12)
+
+
+def test_sparse_one_step_is_at_most_the_optimum():
+    """The evaluation's 20 episodes of one seed under the sparse reward: one-step lookahead
+    (which sees the goal only from one step away) and a random policy are at most the
+    exact optimum, and well below it."""
+    ev = make_streams(7).evaluation
+    r = {name: evaluate(SPARSE, p, 20, 20, ev, kind)["reward"] for name, (p, kind) in
+         dict(optimal=(OptimalPlanner(SPARSE), "planner"),
+              one_step=(OneStepPlanner(SPARSE), "planner"),
+              random=(RandomPolicy(SPARSE.n_actions), "policy")).items()}
+    assert max(r["one_step"], r["random"]) + 5.0 <= r["optimal"] <= 20.0
+
+
+def test_sparse_reward_through_the_config_and_the_harness():
+    """Config.nav_reward offers the simulator's readings; `--set nav_reward=sparse` reaches
+    the simulator (config -> make_sim), and one iteration of the harness gives one-step
+    <= optimal, the random policy below the optimum."""
+    field = {f.name: f for f in dataclasses.fields(cfg.Config)}["nav_reward"]
+    assert tuple(field.metadata["choices"]) == REWARDS
+    c = cfg.with_overrides(cfg.preset("nav"), ["nav_reward=sparse", "iterations=1"])
+    sim = make_sim("nav", c)
+    assert sim.reward_mode == "sparse" and sim.jit_kernels().reward == REWARD_SPARSE
+    m = {a: run_algorithm(sim, c, 0, a).records[-1].metrics for a in ("one-step", "optimal")}
+    assert m["one-step"]["planner_reward"] <= m["optimal"]["planner_reward"]
+    assert m["optimal"]["random_policy_reward"] < m["optimal"]["planner_reward"]
+    assert m["optimal"]["gap_closed"] == 1.0
