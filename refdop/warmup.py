@@ -8,8 +8,8 @@ it to Numba's cache (NUMBA_CACHE_DIR, else `__pycache__` beside the source); eve
 process loads it in milliseconds. A fresh checkout therefore pays a few minutes of
 compiling, spread over its first runs. This command pays it up front, by running what
 calls the kernels at the smallest sizes: every registered algorithm for one iteration
-of each task, the explainer's search (its trace) and the oracle's export (the float64
-reference network, every simulator case). What it computes is thrown away.
+of each task, the explainer's search (its trace), the float64 reference network and
+the oracle's export (every simulator case). What it computes is thrown away.
 
 The test suite starts it in the background (tests/conftest.py), so that the second core
 compiles what the tests reach later while the first runs the tests: both processes
@@ -33,6 +33,21 @@ TINY = ["--seeds", "1", "--iterations", "1", "--quiet", "--workers", "1", "--set
         "--set", "passes=1"]
 
 
+def reference_network() -> int:
+    """The float64 network's forward and backward (gradient checks, the oracle): compiled
+    once per dtype, whatever the shapes."""
+    import numpy as np
+
+    from refdop.nn.qnet import QNetwork
+
+    rng = np.random.default_rng(0)
+    net = QNetwork(obs_shape=(2, 9, 7), n_actions=5, hidden=8, dtype=np.float64, rng=rng)
+    obs = rng.random((3, 2, 9, 7))
+    net.q_values(obs)
+    net.loss_and_grads(obs, np.array([0, 1, 4]), np.zeros(3))
+    return 0
+
+
 def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
     """(module, argv) of every command the warm-up runs, in order."""
     from refdop import algorithms
@@ -45,6 +60,8 @@ def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
         out_steps.append(("refdop.explain", [task, "--iteration", "1", "--markdown",
                                              "--out", f"{out}/explain-{task}", "--set",
                                              "T=1", "--set", "H=2"]))
+        if task == tasks[0]:
+            out_steps.append(("reference network", []))
     out_steps.append(("refdop.oracle", ["export", f"{out}/oracle"]))
     return out_steps
 
@@ -52,6 +69,9 @@ def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
 def run_step(module: str, argv: list[str]) -> int:
     """Run one command's main() in this process (its output swallowed); its exit code."""
     import importlib
+
+    if module == "reference network":
+        return reference_network()
 
     mod = importlib.import_module(module)
     main = getattr(mod, "main", None) or importlib.import_module(f"{module}.__main__").main

@@ -91,6 +91,7 @@ too small for Pillow to draw a disc), `reward` ('linear', the default, 'inverse'
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -223,6 +224,33 @@ def action_name(a: int) -> str:
     return "/".join(MOVES[(a // 5 ** j) % 5] for j in range(N_ROBOTS))
 
 
+def _box(side_px: int, cell: int, inset: int) -> tuple[int, int, int, int]:
+    """Pillow's box of grid cell `cell` in cells of side_px pixels, inset on its top-left
+    edges by `inset` pixels (and on its bottom-right by none)."""
+    r, c = divmod(int(cell), SIDE)
+    x0, y0 = c * side_px + inset, r * side_px + inset
+    return (x0, y0, x0 + side_px - 1 - inset, y0 + side_px - 1 - inset)
+
+
+@lru_cache(maxsize=4)
+def channel_pictures(size: int) -> np.ndarray:
+    """Every picture one channel of a size x size observation can show: uint8 [16 target
+    cells, 16 robot cells, S, S], the robot's disc drawn over its target's border. Drawn
+    once per size (256 draws) and shared, read-only, by every Nav of that size."""
+    out = np.empty((SIDE * SIDE, SIDE * SIDE, size, size), np.uint8)
+    cell = size // SIDE
+    inset = max(1, cell // 8)
+    for g in range(SIDE * SIDE):
+        for p in range(SIDE * SIDE):
+            img = Image.new("L", (size, size), 0)
+            draw = ImageDraw.Draw(img)
+            draw.rectangle(_box(cell, g, 0), outline=255)
+            draw.ellipse(_box(cell, p, inset), fill=255)
+            out[g, p] = np.asarray(img, np.uint8)
+    out.flags.writeable = False
+    return out
+
+
 class Nav(Simulator):
     """Three robots, a 4x4 grid, 125 joint actions (Sec. 4.2). See the module docstring."""
 
@@ -248,7 +276,7 @@ class Nav(Simulator):
         self.obs_shape = (3, obs_size, obs_size)
         self._consts = NavConsts(self.noise, len(self.action_names), REWARDS.index(reward))
         self._cell = obs_size // SIDE
-        self._channels = self._draw_channels()
+        self._channels = channel_pictures(obs_size)
 
     def jit_kernels(self) -> NavConsts:
         return self._consts
@@ -287,27 +315,6 @@ class Nav(Simulator):
         return [(f"robot {j} cell", j, SIDE * SIDE) for j in range(N_ROBOTS)]
 
     # --- pictures -------------------------------------------------------------------------
-    def _box(self, cell: int, inset: int) -> tuple[int, int, int, int]:
-        r, c = divmod(int(cell), SIDE)
-        x0, y0 = c * self._cell + inset, r * self._cell + inset
-        return (x0, y0, x0 + self._cell - 1 - inset, y0 + self._cell - 1 - inset)
-
-    def _draw_channels(self) -> np.ndarray:
-        """Every picture one channel can show: uint8 [16 target cells, 16 robot cells,
-        S, S], the robot's disc drawn over its target's border (pictures with the robot
-        on another robot's target, never observed, are drawn too: it costs 256 draws)."""
-        S = self.obs_shape[1]
-        out = np.empty((SIDE * SIDE, SIDE * SIDE, S, S), np.uint8)
-        inset = max(1, self._cell // 8)
-        for g in range(SIDE * SIDE):
-            for p in range(SIDE * SIDE):
-                img = Image.new("L", (S, S), 0)
-                draw = ImageDraw.Draw(img)
-                draw.rectangle(self._box(g, 0), outline=255)
-                draw.ellipse(self._box(p, inset), fill=255)
-                out[g, p] = np.asarray(img, np.uint8)
-        return out
-
     def observe_u8(self, state) -> np.ndarray:
         """Channel j is drawn on its own: robot j's disc over target j's border, so that no
         robot's disc covers another robot's target. It depends only on (g_j, p_j), so

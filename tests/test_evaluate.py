@@ -72,7 +72,8 @@ def test_image_keyer_lookup_adds_nothing():
 
 def test_search_starting_at_the_goal_leaves_the_dataset_empty_and_update_waits():
     """pi^0's first step can reach the goal; UPDATE on an empty D^{0:i} is skipped."""
-    c = cfg.with_overrides(cfg.preset("nav"), ["iterations=1", "T=1", "update=step"])
+    c = cfg.with_overrides(cfg.preset("nav"), ["iterations=1", "T=1", "update=step",
+                                               "eval_episodes=1", "eval_horizon=2"])
     for seed in range(1200):  # find a seed whose first executed step is the goal
         sim, streams = Nav(), make_streams(seed)
         s = sim.reset(streams.sim)

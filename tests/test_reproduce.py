@@ -28,7 +28,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAPER = os.path.join(os.path.dirname(ROOT), "shared", "paper", "dop_aamas18.tex")
 #: the tiny config of the mini-sweep: 2 seeds, 1 iteration, a few steps everywhere
 MINI = ["--seeds", "2", "--iterations", "1", "--set", "T=2", "--set", "eval_episodes=2",
-        "--set", "eval_horizon=3", "--set", "eval_descents=1", "--quiet"]
+        "--set", "eval_horizon=3", "--set", "eval_descents=1", "--set", "eval_budgets=1,2",
+        "--quiet"]
 
 
 def expected_keys():
