@@ -191,7 +191,10 @@ def greedy_edge(eta, vsum):
     return int(seen[np.argmax(vsum[seen] / eta[seen])])
 
 
-def root_action(eta, vsum, mode):
+def root_action(eta, vsum, mode, child=None, edge_reward=None):
+    if mode == "reward":
+        sampled = np.flatnonzero(np.asarray(child) != -1)
+        return int(sampled[np.argmax(np.asarray(edge_reward)[sampled])]) if len(sampled) else -1
     seen = np.flatnonzero(eta > 0)
     if not len(seen):
         return -1
@@ -367,7 +370,8 @@ class Search:
                 s, n = st["s2"], path[-1][3]
                 if st["t"]:
                     break
-        action = root_action(tr.n["eta"][n0], tr.n["edge_value_sum"][n0], p["root"])
+        action = root_action(tr.n["eta"][n0], tr.n["edge_value_sum"][n0], p["root"],
+                             tr.n["child"][n0], tr.n["edge_reward"][n0])
         return action, len(tr.index), calls, trace, missed
 
     def fill(self, misses):

@@ -131,6 +131,13 @@ def best_mean_edge(eta, value_sum):
 
 def root_action(tree, n0, rule):
     eta, vs = tree.eta[n0], tree.edge_value_sum[n0]
+    if rule == "reward":
+        best = -1
+        for a in range(len(eta)):
+            if tree.child[n0][a] != -1 and (best < 0 or
+                                            tree.edge_reward[n0][a] > tree.edge_reward[n0][best]):
+                best = a
+        return best
     if rule == "mean":
         a = best_mean_edge(eta, vs)
         return -1 if a is None else a

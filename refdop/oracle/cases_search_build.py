@@ -200,14 +200,16 @@ def _offset_matters(c: Case) -> bool:
                                                              "offset")) for *_, t in _steps(c))
 
 
-def _rules_differ(c: Case) -> bool:
-    """Some decision's root action by visits differs from the one by mean."""
+def _rules_differ(c: Case, other: int = 1) -> bool:
+    """Some decision's root action by visits (other = 1; by reward: 2) differs from the
+    one by mean."""
     for k in range(len(c.inputs["roots"])):
         one = {**c.inputs, "roots": c.inputs["roots"][k:k + 1], "U": c.inputs["U"][k:k + 1]}
         out = solve(one, c.params)[0]
         eta, vsum = out["tree.eta"][0], out["tree.edge_value_sum"][0]
         child, reward = out["tree.child"][0], out["tree.edge_reward"][0]
-        if root_action(eta, vsum, child, reward, 0) != root_action(eta, vsum, child, reward, 1):
+        if root_action(eta, vsum, child, reward, 0) != root_action(eta, vsum, child, reward,
+                                                                   other):
             return True
     return False
 
@@ -281,6 +283,7 @@ REQUIRE = {
     "rollout_eps": _equal_eps_matters,
     "fill_rows": _unsorted_batch,
     "planner.uct": _rules_differ,
+    "planner.root_reward": lambda c: _rules_differ(c, 2),
     "fill_shared": _shared_table_matters,
     "fetch_terminal": lambda c: bool(solve(c.inputs, c.params)[0]["executed.terminals"].any()),
 }
@@ -393,4 +396,9 @@ def build(rng: np.random.Generator) -> list[Case]:
                    "descents": 12, "rollout_cap": 3},
         [[fetch.goal[0] - 1, *fetch.goal[1:].tolist()]], q=None,
         extra={"valid": fetch.valid.copy()})
+    add("planner.root_reward", "vanilla-UCT planner decisions whose root action is the "
+        "best sampled reward of the root's edges (root 'reward', refdop's eval_root = "
+        "reward, not the paper's): step (a) samples every action once, and the action "
+        "differs from the one by mean", {"mode": "planner", "rule": "all", "root": "reward",
+                                         "descents": 2}, [r[1], r[2]], q=None)
     return cases
