@@ -105,7 +105,7 @@ def test_the_io_loop_in_the_doc_writes_results_that_pass(tmp_path):
 
 
 def test_the_sizes_in_the_doc_are_the_committed_suites():
-    """docs/oracle.md's "99 cases, 1,635 files, 3.8 MB, of which the 30 search cases ..."."""
+    """docs/oracle.md's "100 cases, 1,653 files, 4.3 MB, of which the 31 search cases ..."."""
     prov = json.loads((VECTORS / suite.PROVENANCE).read_text())["suite"]
     n = len(json.loads((VECTORS / suite.MANIFEST).read_text())["cases"])
     search = list(VECTORS.glob("search.*/*/*.npy"))
