@@ -39,7 +39,7 @@ def run_once(cache: str, out: str, extra: list[str], code: str | None = None
              ) -> tuple[float, float]:
     """(wall seconds, CPU seconds of the run and its worker processes); `code`: run the
     refdop checkout in that directory instead of the installed one."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache} if cache else dict(os.environ)
     if code is not None:
         env["PYTHONPATH"] = code
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -86,8 +86,9 @@ def report(name: str, wall: float, cpu: float, parts: dict | None) -> None:
 
 def baseline_split(code: str, tmp: str, runs: int, extra: list[str]) -> tuple:
     """The best of `runs` warm sequential runs of the checkout `code` (its CLI may predate
-    --workers: an earlier main job ran its seeds in one process): (wall, split, metrics)."""
-    cache = os.path.join(tmp, "baseline-cache")
+    --workers: an earlier main job ran its seeds in one process), with the checkout's own
+    Numba cache, warmed by a first run: (wall, split, metrics)."""
+    cache = None
     run_once(cache, os.path.join(tmp, "baseline-warm-up"), extra, code)
     best = None
     for k in range(runs):
