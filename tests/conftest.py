@@ -21,11 +21,15 @@ settings.load_profile("refdop")
 _WARMUP = []
 
 
-def pytest_collection_finish(session):
+def pytest_configure(config):
+    """Start the warm-up before collection, for a whole-suite run only (no file, test or
+    -k selection)."""
     import subprocess
 
-    if (len(session.items) < 200 or os.environ.get("NUMBA_DISABLE_JIT") == "1"
-            or os.environ.get("REFDOP_TEST_WARMUP") == "0"):
+    whole = all(os.path.isdir(a) for a in config.args) and not config.option.keyword
+    if (not whole or os.environ.get("NUMBA_DISABLE_JIT") == "1"
+            or os.environ.get("REFDOP_TEST_WARMUP") == "0"
+            or getattr(config, "workerinput", None) is not None):
         return
     _WARMUP.append(subprocess.Popen(
         [sys.executable, "-m", "refdop.warmup", "--quiet"], stdout=subprocess.DEVNULL,
