@@ -54,9 +54,9 @@ def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
 
     out_steps = []
     for task in tasks:
-        names = [n for n in algorithms.names() if task in algorithms.get(n).tasks]
-        out_steps.append(("refdop.run", [task, "--algo", ",".join(names), "--out",
-                                         f"{out}/run-{task}", *TINY]))
+        algos = ",".join(algorithms.grid_algos(task))  # every algorithm that runs on task
+        out_steps.append(("refdop.run", [task, "--algo", algos, "--out", f"{out}/run-{task}",
+                                         *TINY]))
         out_steps.append(("refdop.explain", [task, "--iteration", "1", "--markdown",
                                              "--out", f"{out}/explain-{task}", "--set",
                                              "T=1", "--set", "H=2"]))

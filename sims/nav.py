@@ -275,7 +275,6 @@ class Nav(Simulator):
         self.state_shape = (2 * N_ROBOTS,)
         self.obs_shape = (3, obs_size, obs_size)
         self._consts = NavConsts(self.noise, len(self.action_names), REWARDS.index(reward))
-        self._cell = obs_size // SIDE
         self._channels = channel_pictures(obs_size)
 
     def jit_kernels(self) -> NavConsts:
@@ -318,7 +317,7 @@ class Nav(Simulator):
     def observe_u8(self, state) -> np.ndarray:
         """Channel j is drawn on its own: robot j's disc over target j's border, so that no
         robot's disc covers another robot's target. It depends only on (g_j, p_j), so
-        the pictures are drawn once, at construction, and looked up."""
+        it is looked up in `channel_pictures`, drawn once per size."""
         return self.observe_batch_u8(np.asarray(state)[None])[0]
 
     def observe_batch_u8(self, states) -> np.ndarray:
