@@ -36,7 +36,6 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
 from dataclasses import dataclass
 
@@ -46,6 +45,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from refdop import algorithms  # noqa: E402
+from refdop.reproduce.cli import main as reproduce_main  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,7 @@ def run_row(args, row: Row) -> None:
     first, n = seeds_of(args.seeds)
     algos = row.algos or study_algos(args.study, args.task)
     algos = [a for a in algos if args.task in algorithms.get(a).tasks]
-    cmd = [sys.executable, "-m", "refdop.reproduce", "--tasks", args.task, "--algos",
+    cmd = ["--tasks", args.task, "--algos",
            *algos, "--seeds", str(n), "--seed", str(first), "--set", "eval_disagreement=true",
            "--out", os.path.join(out_dir(args), row.name), "--quiet"]
     if args.workers:
@@ -151,8 +151,13 @@ def run_row(args, row: Row) -> None:
         cmd += ["--iterations", str(args.iterations)]
     for s in (*args.set, *row.sets):  # the row's own reading comes last, so it wins
         cmd += ["--set", s]
-    print(f"[{args.study} {args.task}] {row.name}: {' '.join(cmd[3:])}", flush=True)
-    subprocess.run(cmd, check=True, cwd=ROOT)
+    print(f"[{args.study} {args.task}] {row.name}: python -m refdop.reproduce {' '.join(cmd)}",
+          flush=True)
+    # in this process: a row is one reproduction, and a process per row would pay the
+    # imports and the kernels' loading again
+    rc = reproduce_main(cmd)
+    if rc:
+        raise SystemExit(f"row {row.name}: refdop.reproduce exited with {rc}")
 
 
 def _finals(path: str) -> dict[str, dict[int, list[dict]]]:

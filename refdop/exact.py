@@ -14,6 +14,8 @@ identity: the simulator's class, its jitted model's constants (`jit_kernels()`) 
 public attributes (arrays by content hash; not obs_shape, as pictures do not change the
 MDP; private attributes are caches and pictures), plus gamma and the terminal mode, or
 the horizon. A simulator holding a value of another type is solved without caching.
+The transition table, the part that costs seconds on fetch, is also kept on disk
+(sims.disk_cache), so the processes of a sweep build it once per machine.
 """
 
 from __future__ import annotations
@@ -28,12 +30,15 @@ import numpy as np
 from numba import njit
 
 from refdop.errors import RefdopError
+from sims import disk_cache
 from refdop.values import TERMINAL_MODES, terminal_target
 
 #: a Q* solve stops when max_{s,a} |T Q - Q| falls below this (T: Eq. 1's target, exact)
 TOLERANCE = 1e-9
 MAX_SWEEPS = 10_000
 CACHE_SIZE = 6  # solved parts kept (a fetch table, Q* or V_n is 12-40 MB)
+#: the sources a transition table is a function of (its disk cache's key)
+_TABLE_DEPS = ("sims/*.py", "refdop/exact.py")
 
 
 @njit(cache=True)
@@ -327,9 +332,28 @@ def _cached(key, make):
     return _CACHE[key]
 
 
+_TABLE_FIELDS = ("states", "keys", "next", "reward", "terminal_next", "terminal",
+                 "start_index")
+
+
 def transitions(sim) -> Transitions:
-    """The transition table of `sim` (cached per identity). RefdopError for handover."""
-    return _cached(("table", identity(sim)), lambda: _build_transitions(sim))
+    """The transition table of `sim` (cached per identity, in memory and on disk:
+    sims.disk_cache). RefdopError for handover."""
+    ident = identity(sim)
+    if ident is None:
+        return _build_transitions(sim)
+
+    def from_disk() -> Transitions:
+        def make():
+            t = _build_transitions(sim)
+            return {f: getattr(t, f) for f in _TABLE_FIELDS}
+
+        arrays = disk_cache.cached(f"exact-{sim.name}", repr(ident), _TABLE_DEPS,
+                                   _TABLE_FIELDS, make)
+        return Transitions(sim.name, *_frozen(*(arrays[f] for f in _TABLE_FIELDS)),
+                           float(sim.noise), sim.n_actions, sim.keys)
+
+    return _cached(("table", ident), from_disk)
 
 
 def solve_q_star(sim, gamma: float = 0.8, terminal: str = "absorbing") -> QStar:

@@ -18,7 +18,8 @@ import os
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _digest(patterns) -> str:
+def digest(patterns) -> str:
+    """sha256 (hex) of the files matching the glob patterns (from ROOT): names and bytes."""
     h = hashlib.sha256()
     for pattern in patterns:
         for path in sorted(glob.glob(os.path.join(ROOT, pattern))):
@@ -39,9 +40,12 @@ def drop_stale(module_file: str, deps: tuple[str, ...]) -> None:
     stem = os.path.splitext(os.path.basename(module_file))[0]
     stamp = os.path.join(cache_dir, f"{stem}.deps-digest")
     try:
-        digest = _digest(deps)
+        digest_now = digest(deps)
+    except OSError:  # a dependency cannot be read: nothing to compare against
+        return
+    try:
         with open(stamp, encoding="utf-8") as fh:
-            if fh.read() == digest:
+            if fh.read() == digest_now:
                 return
     except OSError:
         pass
@@ -50,6 +54,6 @@ def drop_stale(module_file: str, deps: tuple[str, ...]) -> None:
             os.remove(f)
         os.makedirs(cache_dir, exist_ok=True)
         with open(stamp, "w", encoding="utf-8") as fh:
-            fh.write(digest)
+            fh.write(digest_now)
     except OSError:  # a read-only install: Numba then caches nowhere either
         pass

@@ -89,7 +89,7 @@ import numpy as np
 from numba import njit
 from PIL import Image, ImageDraw
 
-from sims import fetch_ik
+from sims import disk_cache, fetch_ik
 from sims.base import Simulator, noisy_action, register_kernels
 from sims.errors import SimulatorError
 from sims.fetch_view import GRIPPER, VIEW, draw_arm, draw_scene, mapper
@@ -110,13 +110,20 @@ SCALES = np.array([0.1, 0.4])  # distance scale of "target", saturation of "obst
 
 @lru_cache(maxsize=4)
 def _ik_table() -> tuple[np.ndarray, np.ndarray]:
-    """q [NX, NZ, NP, 7] and IK error [NX, NZ, NP] of every (x, z, phi) lattice pose."""
-    ix, iz, ip = np.meshgrid(np.arange(DIMS[0]), np.arange(DIMS[2]), np.arange(DIMS[3]),
-                             indexing="ij")
-    t = np.stack([ORIGIN[0] + STEP * ix, ORIGIN[2] + STEP * iz,
-                  ANGLE_STEP * (ip - DIMS[3] // 2)], axis=-1)
-    q, err = fetch_ik.dls_ik(t.reshape(-1, 3))
-    return q.reshape(*t.shape[:3], 7), err.reshape(t.shape[:3])
+    """q [NX, NZ, NP, 7] and IK error [NX, NZ, NP] of every (x, z, phi) lattice pose
+    (computed once per machine: sims.disk_cache)."""
+
+    def make() -> dict[str, np.ndarray]:
+        ix, iz, ip = np.meshgrid(np.arange(DIMS[0]), np.arange(DIMS[2]), np.arange(DIMS[3]),
+                                 indexing="ij")
+        t = np.stack([ORIGIN[0] + STEP * ix, ORIGIN[2] + STEP * iz,
+                      ANGLE_STEP * (ip - DIMS[3] // 2)], axis=-1)
+        q, err = fetch_ik.dls_ik(t.reshape(-1, 3))
+        return {"q": q.reshape(*t.shape[:3], 7), "err": err.reshape(t.shape[:3])}
+
+    found = disk_cache.cached("fetch-ik", "", ("sims/fetch.py", "sims/fetch_ik.py"),
+                              ("q", "err"), make)
+    return found["q"], found["err"]
 
 
 class FetchConsts(NamedTuple):

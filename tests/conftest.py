@@ -8,6 +8,13 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 sys.path.insert(0, os.path.dirname(__file__))  # tests import their shared helpers by name
 
+# Arrays cached on disk (sims.disk_cache) go to a directory of this session, shared with
+# its subprocesses and the warm-up: a test neither reads a user's cache nor writes one.
+if "REFDOP_CACHE_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["REFDOP_CACHE_DIR"] = tempfile.mkdtemp(prefix="refdop-test-cache-")
+
 # Reproducible property tests: the same examples on every run and every machine.
 from hypothesis import settings  # noqa: E402
 

@@ -4,8 +4,8 @@
 
 import json
 import os
+import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
@@ -48,18 +48,21 @@ def _report(out, task: str, doc) -> str:
 
 @pytest.fixture(scope="module")
 def learned(tmp_path_factory):
-    """The learning study run once per task, the tasks side by side (each row is a
-    subprocess, most of whose time is start-up): (its output directory, {task: doc})."""
+    """The learning study run once per task: (its output directory, {task: doc})."""
     out = tmp_path_factory.mktemp("study")
     docs = {task: out / f"study-learning-{task}.md" for task in TASKS}
 
-    def run(task):
-        return study.main(["learning", "--task", task, "--seeds", "0-1", "--iterations", "1",
-                           "--rows", ROWS, "--workers", "1", "--out", str(out),
-                           "--doc", str(docs[task]), *TINY])
+    def command(task):
+        return [sys.executable, study.__file__, "learning", "--task", task, "--seeds", "0-1",
+                "--iterations", "1", "--rows", ROWS, "--workers", "1", "--out", str(out),
+                "--doc", str(docs[task]), *TINY]
 
-    with ThreadPoolExecutor(len(TASKS)) as pool:
-        assert list(pool.map(run, TASKS)) == [0] * len(TASKS)
+    # one process per task, side by side: a row's reproduction holds signal handlers, so
+    # the tasks cannot share a process as threads
+    procs = [subprocess.Popen(command(task), stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True) for task in TASKS]
+    errors = [p.communicate()[1] for p in procs]
+    assert [p.returncode for p in procs] == [0] * len(TASKS), errors
     return out, docs
 
 

@@ -133,14 +133,17 @@ def _no_constant(name: str):
     raise ValueError(f"{name} is not a JSON number")
 
 
-def read_json(path: pathlib.Path, what: str):
+def read_json(path: pathlib.Path, what: str, sha256: bool = False):
     """A JSON document from a regular file of at most MAX_JSON_BYTES; NaN and Infinity
-    (which Python's json accepts) are refused."""
+    (which Python's json accepts) are refused. With sha256, (document, the sha256 hex of
+    the bytes it was parsed from)."""
     st = _regular(path, what)
     if st.st_size > MAX_JSON_BYTES:
         raise OracleError(f"{path}: {st.st_size} bytes; a {what} is at most {MAX_JSON_BYTES}")
     try:
-        return json.loads(path.read_bytes(), parse_constant=_no_constant)
+        raw = path.read_bytes()
+        doc = json.loads(raw, parse_constant=_no_constant)
+        return (doc, hashlib.sha256(raw).hexdigest()) if sha256 else doc
     except json.JSONDecodeError as e:
         raise OracleError(f"{path}: not valid JSON ({e.msg} at position {e.pos})") from None
     except (UnicodeDecodeError, ValueError, RecursionError) as e:

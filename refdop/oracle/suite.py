@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import pathlib
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -148,21 +149,29 @@ def write_results(root, outputs: dict[str, dict[str, np.ndarray]], implementatio
         out.commit(stale)
 
 
+#: (kind, sha256 of a manifest's bytes) of the manifests read_manifest accepted: a check
+#: reads one suite's manifest once per command, and a checker that runs many commands
+#: in one process (tests, CI scripts) validates its thousands of entries once
+_ACCEPTED: set[tuple[str, str]] = set()
+
+
 def read_manifest(root, kind: str) -> dict:
     """The manifest of `root`, checked: the JSON Schema (schema.py), `kind`, unique case
     names, stages, and for vectors the digest. OracleError (one line) otherwise."""
     path = files.inside(root, MANIFEST, "manifest")
     if not path.exists():
         raise OracleError(f"{path}: no such file (expected an oracle {kind} directory)")
-    m = files.read_json(path, "manifest")
+    m, sha = files.read_json(path, "manifest", sha256=True)
+    if (kind, sha) in _ACCEPTED:  # the same bytes, so the same verdict
+        return m
     err = schema.validate(m, head_only=True)
     if not err and m["kind"] != kind:
         want = "an implementation's outputs" if kind == "results" else "a suite"
         err = f"kind must be {kind!r} ({want}), got {m['kind']!r}"
     if err or (err := schema.validate(m)):
         raise OracleError(f"{path}: {err}")
-    names = [c["name"] for c in m["cases"]]
-    dup = sorted({n for n in names if names.count(n) > 1})
+    counts = Counter(c["name"] for c in m["cases"])
+    dup = sorted(n for n, k in counts.items() if k > 1)
     if dup:
         raise OracleError(f"{path}: case {dup[0]!r} appears more than once")
     if kind == "vectors":
@@ -174,6 +183,7 @@ def read_manifest(root, kind: str) -> dict:
             raise OracleError(f"{path}: digest differs from the manifest's content: it was "
                               f"edited by hand (a tolerance, a doc or a hash changed); "
                               f"regenerate it with `oracle export`")
+    _ACCEPTED.add((kind, sha))
     return m
 
 
