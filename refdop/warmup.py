@@ -7,9 +7,10 @@ refdop's kernels are `@njit(cache=True)`: the first process that calls one compi
 it to Numba's cache (NUMBA_CACHE_DIR, else `__pycache__` beside the source); every later
 process loads it in milliseconds. A fresh checkout therefore pays a few minutes of
 compiling, spread over its first runs. This command pays it up front, by running what
-calls the kernels at the smallest sizes: every registered algorithm for one iteration
-of each task, the explainer's search (its trace), the float64 reference network and
-the oracle's export (every simulator case). What it computes is thrown away.
+calls the kernels at the smallest sizes: the float32 network as training runs it and
+the float64 reference network, every registered algorithm for one iteration of each
+task, the explainer's search (its trace) and the oracle's export (every simulator
+case). What it computes is thrown away.
 
 The test suite starts it in the background (tests/conftest.py), so that the second core
 compiles what the tests reach later while the first runs the tests: both processes
@@ -48,11 +49,40 @@ def reference_network() -> int:
     return 0
 
 
+def training_network(task: str = "nav") -> int:
+    """The float32 network as DOP trains it (Q_theta.UPDATE on a Dataset, then Q rows for
+    the search), on `task`'s shapes: the kernels every learning run needs first, compiled
+    without the search's."""
+    import numpy as np
+
+    import sims
+    from refdop.agent.dataset import Dataset
+    from refdop.agent.policy import QPolicy
+    from refdop.nn import Adam, QNetwork
+    from refdop.nn.train import q_update
+
+    sim, rng = sims.make(task), np.random.default_rng(0)
+    net = QNetwork(obs_shape=sim.obs_shape, n_actions=sim.n_actions, rng=rng)
+    data = Dataset(sim.obs_shape, sim.state_shape, sim.state_dtype)
+    s = np.stack([sim.reset(rng) for _ in range(4)])
+    a = np.zeros(4, np.int64)
+    s2, r, t = sim.step_batch(s, a, rng)
+    data.add_batch(s, sim.observe_batch_u8(s), a, r, s2, sim.observe_batch_u8(s2), t)
+    q_update(net, Adam(net.params, lr=1e-3), data, gamma=0.8, batch_size=2, passes=1,
+             rng=rng, iteration=1)
+    QPolicy(net, sim).q(s)
+    return 0
+
+
+NETWORKS = {"training network": training_network, "reference network": reference_network}
+
+
 def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
-    """(module, argv) of every command the warm-up runs, in order."""
+    """(module, argv) of every command the warm-up runs, in order: the networks first,
+    which every learning test needs, then the tasks."""
     from refdop import algorithms
 
-    out_steps = []
+    out_steps = [("training network", []), ("reference network", [])]
     for task in tasks:
         algos = ",".join(algorithms.grid_algos(task))  # every algorithm that runs on task
         out_steps.append(("refdop.run", [task, "--algo", algos, "--out", f"{out}/run-{task}",
@@ -60,8 +90,6 @@ def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
         out_steps.append(("refdop.explain", [task, "--iteration", "1", "--markdown",
                                              "--out", f"{out}/explain-{task}", "--set",
                                              "T=1", "--set", "H=2"]))
-        if task == tasks[0]:
-            out_steps.append(("reference network", []))
     out_steps.append(("refdop.oracle", ["export", f"{out}/oracle"]))
     return out_steps
 
@@ -70,8 +98,8 @@ def run_step(module: str, argv: list[str]) -> int:
     """Run one command's main() in this process (its output swallowed); its exit code."""
     import importlib
 
-    if module == "reference network":
-        return reference_network()
+    if module in NETWORKS:
+        return NETWORKS[module]()
 
     mod = importlib.import_module(module)
     main = getattr(mod, "main", None) or importlib.import_module(f"{module}.__main__").main

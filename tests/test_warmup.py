@@ -17,13 +17,17 @@ def test_every_step_is_a_command_line_its_module_accepts(tmp_path):
     steps = warmup.steps(warmup.ORDER, str(tmp_path))
     assert [m for m, _ in steps].count("refdop.run") == len(warmup.ORDER)
     for module, argv in steps:
-        if module != "reference network":
+        if module not in warmup.NETWORKS:
             _parser(module).parse_args(argv)  # argparse exits on a bad flag
 
 
 def test_a_failing_step_makes_the_exit_code_1(monkeypatch):
     monkeypatch.setattr(warmup, "steps", lambda tasks, out: [("refdop.run", ["nope"])])
     assert warmup.main(["--quiet"]) == 1
+
+
+def test_the_training_network_step_runs():
+    assert warmup.run_step("training network", []) == 0
 
 
 @pytest.mark.benchmark
