@@ -5,7 +5,8 @@ core, and the paper's three-algorithm comparison.
                                     [-- extra refdop.run args]
 
 Runs the default main job in fresh interpreters: first with an empty NUMBA_CACHE_DIR
-(cold: every kernel compiles), then with that cache filled (warm), once with the default
+and REFDOP_CACHE_DIR (cold: every kernel compiles, every table is built), then with
+those caches filled (warm), once with the default
 workers (one seed per core) and once with --workers 1. Prints each wall time beside its
 target (12 s warm, 20 s cold, on 2 cores) as a ratio, the CPU time of the processes
 beside the wall time, and the warm runs' split into the training search, network
@@ -39,7 +40,9 @@ def run_once(cache: str, out: str, extra: list[str], code: str | None = None
              ) -> tuple[float, float]:
     """(wall seconds, CPU seconds of the run and its worker processes); `code`: run the
     refdop checkout in that directory instead of the installed one."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": cache} if cache else dict(os.environ)
+    env = dict(os.environ)
+    if cache:  # both caches: Numba's kernels and refdop's tables (sims.disk_cache)
+        env.update(NUMBA_CACHE_DIR=cache, REFDOP_CACHE_DIR=os.path.join(cache, "refdop"))
     if code is not None:
         env["PYTHONPATH"] = code
     before = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -49,28 +49,12 @@ def reference_network() -> int:
     return 0
 
 
-def training_network(task: str = "nav") -> int:
-    """The float32 network as DOP trains it (Q_theta.UPDATE on a Dataset, then Q rows for
-    the search), on `task`'s shapes: the kernels every learning run needs first, compiled
-    without the search's."""
-    import numpy as np
+def training_network() -> int:
+    """The float32 network as DOP trains it, on nav's shapes (refdop.experiment.kernels):
+    the kernels every learning test needs first."""
+    from refdop.experiment.kernels import training_network as compile_network
 
-    import sims
-    from refdop.agent.dataset import Dataset
-    from refdop.agent.policy import QPolicy
-    from refdop.nn import Adam, QNetwork
-    from refdop.nn.train import q_update
-
-    sim, rng = sims.make(task), np.random.default_rng(0)
-    net = QNetwork(obs_shape=sim.obs_shape, n_actions=sim.n_actions, rng=rng)
-    data = Dataset(sim.obs_shape, sim.state_shape, sim.state_dtype)
-    s = np.stack([sim.reset(rng) for _ in range(4)])
-    a = np.zeros(4, np.int64)
-    s2, r, t = sim.step_batch(s, a, rng)
-    data.add_batch(s, sim.observe_batch_u8(s), a, r, s2, sim.observe_batch_u8(s2), t)
-    q_update(net, Adam(net.params, lr=1e-3), data, gamma=0.8, batch_size=2, passes=1,
-             rng=rng, iteration=1)
-    QPolicy(net, sim).q(s)
+    compile_network("nav")
     return 0
 
 

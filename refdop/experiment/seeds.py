@@ -10,14 +10,23 @@ waiting until every line before it is written. So a kill leaves a prefix of that
 and the same sweep with any number of workers writes the same file. What waits is only
 lines (a few kB each), at most those of the runs that finish before the oldest one still
 running.
+
+On a fresh checkout every worker would compile the same kernels at once. So when the
+runs need both halves of them (refdop.experiment.kernels: the network's and the
+search's), the first two items are those halves, one per worker, and the runs that
+follow load what the other worker compiled. With a warm cache the halves only load
+kernels the runs load anyway. They write nothing and draw no run's random numbers.
 """
 
 from __future__ import annotations
 
 import contextlib
+from dataclasses import dataclass
 
+from refdop import algorithms
 from refdop.errors import INPUT_ERRORS, RefdopError
 from refdop.experiment.executors import DEFAULT_RETRIES, LocalExecutor, Message
+from refdop.experiment.kernels import compile_part
 from refdop.experiment.unit import Unit, UnitResult, run_unit
 from refdop.storage.results import Record
 
@@ -83,14 +92,44 @@ def _failure(outcome) -> BaseException:
     return RefdopError(f"{outcome.item}: {outcome.error}")
 
 
+@dataclass(frozen=True)
+class Compile:
+    """An item that compiles one half (refdop.experiment.kernels.PARTS) of task's kernels."""
+
+    part: str
+    task: str
+
+
+def compile_items(task: str, algos, workers: int, n_units: int) -> list[Compile]:
+    """The halves to compile first (module docstring): both, or none when fewer than two
+    workers or runs would share them, or when the runs need only one of them."""
+    if workers < 2 or n_units < 2:
+        return []
+    used = {part for a in algos for part in algorithms.get(a).memory}
+    if not {"network", "tree"} <= used:
+        return []
+    return [Compile("network", task), Compile("search", task)]
+
+
+def run_item(item):
+    """A worker's item: a Compile (returns None) or a Unit (run_unit)."""
+    if isinstance(item, Compile):
+        compile_part(item.part, item.task)
+        return None
+    return run_unit(item)
+
+
 def run_parallel(sweep, pairs: list[tuple[str, int]], stored: dict, workers: int, bar) -> None:
     """Run `pairs` of `sweep` on `workers` worker processes (the module docstring)."""
     units = [Unit(sweep.task, a, s, sweep.run_configs[a], vouched=True) for a, s in pairs]
+    first = compile_items(sweep.task, {a for a, _ in pairs}, workers, len(units))
     writer = InOrder(sweep, pairs, stored, bar)
     executor = LocalExecutor(workers, DEFAULT_RETRIES)
     # closing: whatever stops the loop (a fault, Ctrl-C) stops the workers at once
-    with contextlib.closing(executor.run(run_unit, units, messages=True)) as events:
+    with contextlib.closing(executor.run(run_item, [*first, *units], messages=True)) as events:
         for event in events:
+            if not isinstance(event, Message) and isinstance(event.item, Compile):
+                continue  # a failure there recurs, with its message, in the runs
             if isinstance(event, Message):
                 writer.line(event.payload)
             elif event.error is not None:
