@@ -116,3 +116,23 @@ def test_no_line_is_parsed_after_it_is_made(tmp_path, monkeypatch):
     assert run([*SWEEP, "--workers", "1", "--out", str(tmp_path / "p")]) == 0
     assert parsed == []
     assert len(rows(os.path.join(tmp_path, "p", "results.jsonl"))) == 12
+
+
+def test_the_kernels_compile_in_two_halves_only_when_the_runs_share_both():
+    from refdop.experiment.seeds import Compile, compile_items
+
+    both = [Compile("network", "nav"), Compile("search", "nav")]
+    assert compile_items("nav", {"dop"}, 2, 10) == both
+    assert compile_items("nav", {"dqn", "vanilla-uct"}, 2, 2) == both
+    assert compile_items("nav", {"dop"}, 1, 10) == []  # one worker: nothing side by side
+    assert compile_items("nav", {"dop"}, 2, 1) == []  # one run
+    assert compile_items("nav", {"vanilla-uct", "random-uct"}, 2, 10) == []  # no network
+    assert compile_items("nav", {"dqn"}, 2, 10) == []  # no search
+
+
+@pytest.mark.parametrize("part", ["network", "search"])
+def test_each_half_runs_on_every_task(part):
+    from refdop.experiment.kernels import compile_part
+
+    for task in ("nav", "fetch", "handover"):
+        compile_part(part, task)
