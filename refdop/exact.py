@@ -4,8 +4,9 @@ nav (3,360 states x 125 actions) and fetch (150,192 x 10) list every state, so t
 can be solved exactly; handover's continuous 18-component state cannot. From one table
 of the simulator's own step (`transitions`): Q*_gamma, the fixed point of Eq. 1's target
 (`solve_q_star`), and the optimum of the evaluation protocol, V_n for n = 0..H with its
-actions (`solve_horizon`); `OptimalPolicy` acts by V_n. Noise (Sec. 4.1): the executed
-action b is the intended a with probability 1 - noise, else uniform (possibly a itself):
+actions (`solve_horizon`); refdop.agent.reference.OptimalPolicy acts by V_n. Noise
+(Sec. 4.1): the executed action b is the intended a with probability 1 - noise, else
+uniform (possibly a itself):
 
     P(b | a) = (1 - noise) [b == a] + noise / A.
 
@@ -30,8 +31,8 @@ import numpy as np
 from numba import njit
 
 from refdop.errors import RefdopError
-from sims import disk_cache
 from refdop.values import TERMINAL_MODES, terminal_target
+from sims import disk_cache
 
 #: a Q* solve stops when max_{s,a} |T Q - Q| falls below this (T: Eq. 1's target, exact)
 TOLERANCE = 1e-9
@@ -403,35 +404,3 @@ def _check(gamma=0.0, terminal="mask", horizon=1) -> None:
                           f"got {terminal!r}")
     if not isinstance(horizon, (int, np.integer)) or isinstance(horizon, bool) or horizon < 1:
         raise RefdopError(f"horizon must be an integer >= 1, got {horizon!r}")
-
-
-class OptimalPolicy:
-    """Acts by the finite-horizon optimum: the action of V_n, n = the steps to go.
-
-    refdop.experiment.evaluate calls `act` once per step for all episodes, so the k-th
-    call (k = 0, 1, ...) has H - (k mod H) steps to go: the count wraps every H calls, so
-    one object serves several evaluations of H steps (`reset()` restarts it). States
-    already terminal get V_n's action too (any action is right there). Planner counters
-    (refdop.agent.planner): decisions; sim_calls 0 (it never simulates); states_explored
-    1 per decision, the one table row it reads (the offline solve's table.n_states are
-    not counted per decision).
-    """
-
-    def __init__(self, finite: FiniteHorizon):
-        self.finite = finite
-        self.calls = self.decisions = self.states_explored = self.sim_calls = 0
-
-    @property
-    def steps_to_go(self) -> int:
-        return self.finite.horizon - self.calls % self.finite.horizon
-
-    def reset(self) -> None:
-        self.calls = 0
-
-    def act(self, states, rng=None) -> np.ndarray:
-        """states [K, S] -> int64 [K]; draws nothing from rng."""
-        actions = self.finite.actions(states, self.steps_to_go)
-        self.calls += 1
-        self.decisions += len(actions)
-        self.states_explored += len(actions)
-        return actions

@@ -7,6 +7,7 @@ import pytest
 import sims
 from refdop import config as cfg
 from refdop import exact
+from refdop.agent.reference import OptimalPolicy
 from refdop.errors import RefdopError
 from refdop.experiment.evaluate import EVAL_CHILDREN, evaluate, start_states
 from refdop.seeding import children, make_streams
@@ -139,7 +140,7 @@ def test_optimal_policy_reaches_the_values_exactly_without_noise(task):
     finite = exact.solve_horizon(sim, 20)
     seq = make_streams(5).evaluation
     starts = start_states(sim, 30, children(seq, len(EVAL_CHILDREN))[0])
-    ev = evaluate(sim, exact.OptimalPolicy(finite), 30, 20, seq)
+    ev = evaluate(sim, OptimalPolicy(finite), 30, 20, seq)
     want = finite.values[20, finite.table.index(starts)]
     np.testing.assert_allclose(ev["episode_rewards"], want, rtol=0, atol=1e-9)
 
@@ -150,7 +151,7 @@ def test_optimal_policy_mean_reward_matches_the_values_with_noise(task):
     finite = exact.solve_horizon(sim, 20)
     seq = make_streams(11).evaluation
     starts = start_states(sim, 1000, children(seq, len(EVAL_CHILDREN))[0])
-    policy = exact.OptimalPolicy(finite)
+    policy = OptimalPolicy(finite)
     ev = evaluate(sim, policy, 1000, 20, seq)
     want = finite.values[20, finite.table.index(starts)]
     se = np.std(np.array(ev["episode_rewards"]) - want) / np.sqrt(1000)

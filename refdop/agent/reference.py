@@ -9,6 +9,9 @@ Both follow the planner interface of refdop.agent.planner:
                      cheapest planner that uses the model (A simulator calls a decision)
     OptimalPlanner   the exact finite-horizon optimum (refdop.exact): no planner can
                      have a higher expected evaluation reward on nav or fetch
+
+and OptimalPolicy, the optimum as a policy, by which OptimalPlanner acts and the
+harness scores each iteration's ceiling.
 """
 
 from __future__ import annotations
@@ -16,7 +19,39 @@ from __future__ import annotations
 import numpy as np
 
 from refdop.errors import RefdopError
-from refdop.exact import OptimalPolicy, solve_horizon
+from refdop.exact import FiniteHorizon, solve_horizon
+
+
+class OptimalPolicy:
+    """Acts by the finite-horizon optimum: the action of V_n, n = the steps to go.
+
+    refdop.experiment.evaluate calls `act` once per step for all episodes, so the k-th
+    call (k = 0, 1, ...) has H - (k mod H) steps to go: the count wraps every H calls, so
+    one object serves several evaluations of H steps (`reset()` restarts it). States
+    already terminal get V_n's action too (any action is right there). Planner counters
+    (refdop.agent.planner): decisions; sim_calls 0 (it never simulates); states_explored
+    1 per decision, the one table row it reads (the offline solve's table.n_states are
+    not counted per decision).
+    """
+
+    def __init__(self, finite: FiniteHorizon):
+        self.finite = finite
+        self.calls = self.decisions = self.states_explored = self.sim_calls = 0
+
+    @property
+    def steps_to_go(self) -> int:
+        return self.finite.horizon - self.calls % self.finite.horizon
+
+    def reset(self) -> None:
+        self.calls = 0
+
+    def act(self, states, rng=None) -> np.ndarray:
+        """states [K, S] -> int64 [K]; draws nothing from rng."""
+        actions = self.finite.actions(states, self.steps_to_go)
+        self.calls += 1
+        self.decisions += len(actions)
+        self.states_explored += len(actions)
+        return actions
 
 
 class OneStepPlanner:
@@ -56,7 +91,7 @@ class OneStepPlanner:
 class OptimalPlanner:
     """The exact finite-horizon optimum of `sim` over `horizon` steps, as a planner.
 
-    It acts by refdop.exact.OptimalPolicy (the steps to go come from its call count, one
+    It acts by OptimalPolicy (the steps to go come from its call count, one
     call per evaluation step), so it is meant for evaluations of exactly `horizon` steps:
     refdop.experiment.evaluate with eval_horizon = horizon. Counters as OptimalPolicy's:
     sim_calls 0, states_explored 1 per decision (the one table row it reads).

@@ -162,7 +162,7 @@ class Run:
         solution = self.exact()
         if solution is None:
             return None
-        from refdop.exact import OptimalPolicy
+        from refdop.agent.reference import OptimalPolicy
 
         return self._evaluate(OptimalPolicy(solution.finite))["reward"]
 
