@@ -64,3 +64,16 @@ def test_budget_points_keep_the_budgets_every_seed_has():
     pts = budget_points([a, b])
     assert list(pts) == [1] and pts[1]["sim_calls"].tolist() == [10.0, 10.0]
     assert budget_points([a, None]) == {} and budget_points([]) == {}
+
+
+def test_a_task_without_budgets_says_how_to_run_them():
+    from refdop.reproduce.writer import budget_section
+
+    plain = {"dop": _series("dop", 3.0)}
+    text = "\n".join(budget_section("handover", plain, ""))
+    assert "does not set `eval_budgets` on handover" in text
+    assert "--tasks handover --set eval_budgets=1,2,3,5,10,30" in text
+    assert budget_section("handover", plain, "1,2") == []  # asked for, none finished yet
+    curves = {"dop": _series("dop", 14, {1: (100, 12), 3: (1000, 16)})}
+    text = "\n".join(budget_section("nav", curves, "1,3"))
+    assert "#### nav: the planners against their budget" in text and "eval_budgets" not in text

@@ -23,9 +23,10 @@ STEP_COST = {"nav": 1, "fetch": 5, "handover": 40}
 DEFAULT_SEEDS = 10
 #: settings the reproduction adds to a task's preset, before --set: the budget curves of
 #: the planners (descents per decision) at the last iteration, where they are affordable.
-#: On handover they would cost about three times the rest of its grid: DOP's planner
-#: draws a picture for every state its roll-outs reach, and 51 descents per decision
-#: (1 + 2 + 3 + 5 + 10 + 30) reach 17 times as many as the default 3.
+#: On handover they cost 2.5 times the rest of its grid (measured: 83 min of work with
+#: them, 24 without): DOP's planner draws a picture for every state its roll-outs reach, and
+#: 51 descents per decision (1 + 2 + 3 + 5 + 10 + 30) reach 17 times as many as the
+#: default 3. They ran on their own, into reproduction/handover-budgets/.
 GRID_SETS = {"nav": ("eval_budgets=1,2,3,5,10,30",), "fetch": ("eval_budgets=1,2,3,5,10,30",),
              "handover": ()}
 

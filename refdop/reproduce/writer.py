@@ -86,9 +86,15 @@ def ground_section(task: str, runs: dict[str, Series]) -> list[str]:
             "evaluation's states):", ""] + table + [""]
 
 
-def budget_section(task: str, runs: dict[str, Series]) -> list[str]:
-    """The budget curves at the last iteration: the table and equal-calls comparison."""
+def budget_section(task: str, runs: dict[str, Series], budgets: str = "") -> list[str]:
+    """The budget curves at the last iteration: the table and equal-calls comparison; when
+    the config sets no `budgets` (eval_budgets), how to run them."""
     table = ground.budget_table(runs)
+    if not table and not budgets:
+        return [f"No budget curve: this grid does not set `eval_budgets` on {task} "
+                "(`GRID_SETS` in refdop/reproduce/grid.py says why). `python -m "
+                f"refdop.reproduce --tasks {task} --set eval_budgets=1,2,3,5,10,30` runs "
+                "one.", ""]
     if not table:
         return []
     return ([f"#### {task}: the planners against their budget", "",
@@ -186,7 +192,7 @@ def write(path: str, grid: Grid, runs_by_task: dict[str, dict[str, Series]],
         for fig in figures.get(t, ()):
             rel = os.path.relpath(os.path.abspath(fig), here)
             lines += [f"![{t}: {os.path.basename(fig)}]({rel})", ""]
-        lines += budget_section(t, runs)
+        lines += budget_section(t, runs, grid.configs[t]["eval_budgets"])
     lines += claims_section(ctx)
     if notes:
         lines += ["## Notes", ""] + [f"- {n}" for n in notes] + [""]
