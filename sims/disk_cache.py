@@ -67,6 +67,7 @@ def _write(path: str, arrays: dict[str, np.ndarray]) -> None:
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, **arrays)
+            os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide it from the machine's others
             os.replace(tmp, path)  # whole or not at all, even with two writers
         except BaseException:
             os.unlink(tmp)
