@@ -142,9 +142,9 @@ def run_row(args, row: Row) -> None:
     first, n = seeds_of(args.seeds)
     algos = row.algos or study_algos(args.study, args.task)
     algos = [a for a in algos if args.task in algorithms.get(a).tasks]
-    cmd = ["--tasks", args.task, "--algos",
-           *algos, "--seeds", str(n), "--seed", str(first), "--set", "eval_disagreement=true",
-           "--out", os.path.join(out_dir(args), row.name), "--quiet"]
+    cmd = ["--tasks", args.task, "--algos", *algos, "--seeds", str(n), "--seed", str(first),
+           "--set", "eval_disagreement=true", "--out", os.path.join(out_dir(args), row.name),
+           "--quiet"]
     if args.workers:
         cmd += ["--workers", str(args.workers)]
     if args.iterations:

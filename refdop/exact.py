@@ -337,6 +337,12 @@ _TABLE_FIELDS = ("states", "keys", "next", "reward", "terminal_next", "terminal"
                  "start_index")
 
 
+def _table_arrays(sim) -> dict[str, np.ndarray]:
+    """The arrays of a freshly built table, by field name (what the disk cache stores)."""
+    t = _build_transitions(sim)
+    return {f: getattr(t, f) for f in _TABLE_FIELDS}
+
+
 def transitions(sim) -> Transitions:
     """The transition table of `sim` (cached per identity, in memory and on disk:
     sims.disk_cache). RefdopError for handover."""
@@ -345,12 +351,8 @@ def transitions(sim) -> Transitions:
         return _build_transitions(sim)
 
     def from_disk() -> Transitions:
-        def make():
-            t = _build_transitions(sim)
-            return {f: getattr(t, f) for f in _TABLE_FIELDS}
-
         arrays = disk_cache.cached(f"exact-{sim.name}", repr(ident), _TABLE_DEPS,
-                                   _TABLE_FIELDS, make)
+                                   _TABLE_FIELDS, lambda: _table_arrays(sim))
         return Transitions(sim.name, *_frozen(*(arrays[f] for f in _TABLE_FIELDS)),
                            float(sim.noise), sim.n_actions, sim.keys)
 

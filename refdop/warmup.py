@@ -26,6 +26,8 @@ import io
 import sys
 import tempfile
 
+from refdop.experiment import kernels
+
 #: tasks in the order they compile: the tests reach nav first, so a warm-up that runs
 #: beside them does the others first
 ORDER = ("handover", "fetch", "nav")
@@ -34,31 +36,9 @@ TINY = ["--seeds", "1", "--iterations", "1", "--quiet", "--workers", "1", "--set
         "--set", "passes=1"]
 
 
-def reference_network() -> int:
-    """The float64 network's forward and backward (gradient checks, the oracle): compiled
-    once per dtype, whatever the shapes."""
-    import numpy as np
-
-    from refdop.nn.qnet import QNetwork
-
-    rng = np.random.default_rng(0)
-    net = QNetwork(obs_shape=(2, 9, 7), n_actions=5, hidden=8, dtype=np.float64, rng=rng)
-    obs = rng.random((3, 2, 9, 7))
-    net.q_values(obs)
-    net.loss_and_grads(obs, np.array([0, 1, 4]), np.zeros(3))
-    return 0
-
-
-def training_network() -> int:
-    """The float32 network as DOP trains it, on nav's shapes (refdop.experiment.kernels):
-    the kernels every learning test needs first."""
-    from refdop.experiment.kernels import training_network as compile_network
-
-    compile_network("nav")
-    return 0
-
-
-NETWORKS = {"training network": training_network, "reference network": reference_network}
+#: the networks' kernels, compiled before any task's (refdop.experiment.kernels)
+NETWORKS = {"training network": lambda: kernels.training_network("nav"),
+            "reference network": kernels.reference_network}
 
 
 def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
@@ -66,7 +46,7 @@ def steps(tasks: tuple[str, ...], out: str) -> list[tuple[str, list[str]]]:
     which every learning test needs, then the tasks."""
     from refdop import algorithms
 
-    out_steps = [("training network", []), ("reference network", [])]
+    out_steps: list[tuple[str, list[str]]] = [(name, []) for name in NETWORKS]
     for task in tasks:
         algos = ",".join(algorithms.grid_algos(task))  # every algorithm that runs on task
         out_steps.append(("refdop.run", [task, "--algo", algos, "--out", f"{out}/run-{task}",
@@ -83,7 +63,8 @@ def run_step(module: str, argv: list[str]) -> int:
     import importlib
 
     if module in NETWORKS:
-        return NETWORKS[module]()
+        NETWORKS[module]()
+        return 0
 
     mod = importlib.import_module(module)
     main = getattr(mod, "main", None) or importlib.import_module(f"{module}.__main__").main

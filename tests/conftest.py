@@ -10,12 +10,11 @@ sys.path.insert(0, os.path.dirname(__file__))  # tests import their shared helpe
 
 # Arrays cached on disk (sims.disk_cache) go to a directory of this session, shared with
 # its subprocesses and the warm-up: a test neither reads a user's cache nor writes one.
-_OWN_CACHE = []
+_OWN_CACHE = None
 if "REFDOP_CACHE_DIR" not in os.environ:
     import tempfile
 
-    _OWN_CACHE.append(tempfile.mkdtemp(prefix="refdop-test-cache-"))
-    os.environ["REFDOP_CACHE_DIR"] = _OWN_CACHE[0]
+    _OWN_CACHE = os.environ["REFDOP_CACHE_DIR"] = tempfile.mkdtemp(prefix="refdop-test-cache-")
 
 # Reproducible property tests: the same examples on every run and every machine.
 from hypothesis import settings  # noqa: E402
@@ -52,6 +51,5 @@ def pytest_sessionfinish(session, exitstatus):
         if proc.poll() is None:
             proc.kill()
         proc.wait()
-    if getattr(session.config, "workerinput", None) is None:
-        for d in _OWN_CACHE:
-            shutil.rmtree(d, ignore_errors=True)
+    if _OWN_CACHE and getattr(session.config, "workerinput", None) is None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)

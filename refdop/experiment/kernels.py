@@ -4,6 +4,7 @@ parallel sweep, refdop.experiment.seeds).
 
     training_network(task)   the float32 network as DOP trains and reads it: conv, pool,
                              dense forward and backward, Adam, on task's shapes
+    reference_network()      the float64 network (gradient checks, the oracle)
     search(task)             the search kernel on task's simulator (every rule shares
                              it), with the simulator's batch kernels
 
@@ -38,6 +39,18 @@ def training_network(task: str = "nav") -> None:
     q_update(net, Adam(net.params, lr=1e-3), data, gamma=0.8, batch_size=2, passes=1,
              rng=rng, iteration=1)
     QPolicy(net, sim).q(s)
+
+
+def reference_network() -> None:
+    """The float64 network's forward and backward: compiled once per dtype, whatever the
+    shapes."""
+    from refdop.nn.qnet import QNetwork
+
+    rng = np.random.default_rng(0)
+    net = QNetwork(obs_shape=(2, 9, 7), n_actions=5, hidden=8, dtype=np.float64, rng=rng)
+    obs = rng.random((3, 2, 9, 7))
+    net.q_values(obs)
+    net.loss_and_grads(obs, np.array([0, 1, 4]), np.zeros(3))
 
 
 def search(task: str = "nav") -> None:

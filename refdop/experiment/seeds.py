@@ -128,10 +128,10 @@ def run_parallel(sweep, pairs: list[tuple[str, int]], stored: dict, workers: int
     # closing: whatever stops the loop (a fault, Ctrl-C) stops the workers at once
     with contextlib.closing(executor.run(run_item, [*first, *units], messages=True)) as events:
         for event in events:
-            if not isinstance(event, Message) and isinstance(event.item, Compile):
-                continue  # a failure there recurs, with its message, in the runs
             if isinstance(event, Message):
                 writer.line(event.payload)
+            elif isinstance(event.item, Compile):
+                continue  # a failure there recurs, with its message, in the runs
             elif event.error is not None:
                 raise _failure(event)
             else:
