@@ -207,10 +207,12 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         config, algos, params = resolve(args)
         out = prepare_out(args.out, args.task, algos)
+        from refdop import roomy_stack
         from refdop.experiment.sweep import Sweep  # heavy imports only after the input is checked
 
-        Sweep(args.task, algos, config, list(range(args.seed, args.seed + args.seeds)), out,
-              quiet=args.quiet, params=params, workers=args.workers).run()
+        sweep = Sweep(args.task, algos, config, list(range(args.seed, args.seed + args.seeds)),
+                      out, quiet=args.quiet, params=params, workers=args.workers)
+        roomy_stack.call(sweep.run)  # the runs of this process compile kernels
     except INPUT_ERRORS as e:
         return _fail(e)
     except KeyboardInterrupt as e:

@@ -26,6 +26,7 @@ import io
 import sys
 import tempfile
 
+from refdop import roomy_stack
 from refdop.experiment import kernels
 
 #: tasks in the order they compile: the tests reach nav first, so a warm-up that runs
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     failed = 0
     with tempfile.TemporaryDirectory(prefix="refdop-warmup-") as out:
         for module, step_argv in steps(tuple(args.tasks), out):
-            rc = run_step(module, step_argv)
+            rc = roomy_stack.call(run_step, module, step_argv)
             failed += rc != 0
             if not args.quiet:
                 print(f"{module} {' '.join(step_argv[:1])}: {'done' if rc == 0 else rc}",

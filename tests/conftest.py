@@ -17,6 +17,7 @@ if "REFDOP_CACHE_DIR" not in os.environ:
     _OWN_CACHE = os.environ["REFDOP_CACHE_DIR"] = tempfile.mkdtemp(prefix="refdop-test-cache-")
 
 # Reproducible property tests: the same examples on every run and every machine.
+import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
 settings.register_profile("refdop", derandomize=True, deadline=None, database=None)
@@ -53,3 +54,14 @@ def pytest_sessionfinish(session, exitstatus):
         proc.wait()
     if _OWN_CACHE and getattr(session.config, "workerinput", None) is None:
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """Call each test in a roomy stack (refdop.roomy_stack), as the CLI calls its runs:
+    the suite's first compiles then avoid the frame-chunk churn."""
+    from _pytest.python import pytest_pyfunc_call as call_test
+
+    from refdop import roomy_stack
+
+    return roomy_stack.call(call_test, pyfuncitem)

@@ -5,7 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from refdop.search import admissible_set
+from refdop.errors import RefdopError
+from refdop.search import admissible_mask, admissible_set
+from refdop.search.admissible import admissible_masks
 
 qs = st.lists(st.floats(-10, 10, allow_nan=False, width=32), min_size=1, max_size=40)
 lams = st.floats(0.0, 0.999)
@@ -71,3 +73,23 @@ def test_bad_input():
         admissible_set(np.array([1.0, np.nan]), 0.5, 0.3)
     with pytest.raises(ValueError, match="rng"):
         admissible_set(np.array([1.0]), 0.5, 0.3, "probability")
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.integers(1, 6), A=st.integers(1, 12), lam=lams, eps=epss,
+       seed=st.integers(0, 2**31))
+def test_batch_door_is_the_row_door(rows, A, lam, eps, seed):
+    # small integers: ties and a shared maximum are common
+    q = np.random.default_rng(seed).integers(-3, 4, (rows, A)).astype(np.float64)
+    for mode in ("offset", "probability"):
+        got = admissible_masks(q, lam, eps, mode)
+        expect = np.stack([admissible_mask(row, lam, eps, mode, u_extra=1.0) for row in q])
+        assert np.array_equal(got, expect)
+
+
+def test_batch_door_bad_input():
+    with pytest.raises(RefdopError, match="mode"):
+        admissible_masks(np.zeros((2, 3)), 0.5, 0.3, "bogus")
+    for bad in (np.zeros(3), np.zeros((2, 0)), np.array([[0.0, np.nan]])):
+        with pytest.raises(RefdopError, match="finite"):
+            admissible_masks(bad, 0.5, 0.3, "offset")

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from refdop.errors import RefdopError
-from refdop.search.admissible import admissible_mask
+from refdop.search.admissible import admissible_masks
 
 #: Q*(s, a) within this of the row maximum counts as optimal (Q* is exact to ~1e-9 / (1 -
 #: gamma) but equal actions share their bits, so ties are exact)
@@ -114,9 +114,7 @@ def admissible_recall(q, q_star, lam: float, eps_A: float, eps_mode: str) -> flo
                 or (v >= 1.0 if hi_open else v > 1.0)):
             raise RefdopError(f"{name} must be a number in [0, 1{')' if hi_open else ']'}, "
                               f"got {v!r}")
-    best = optimal_mask(b)
-    hits = [bool((admissible_mask(row, lam, eps_A, eps_mode, u_extra=1.0) & opt).any())
-            for row, opt in zip(a, best, strict=True)]
+    hits = (admissible_masks(a, lam, eps_A, eps_mode) & optimal_mask(b)).any(axis=1)
     return float(np.mean(hits))
 
 

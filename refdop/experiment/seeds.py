@@ -23,7 +23,7 @@ from __future__ import annotations
 import contextlib
 from dataclasses import dataclass
 
-from refdop import algorithms
+from refdop import algorithms, roomy_stack
 from refdop.errors import INPUT_ERRORS, RefdopError
 from refdop.experiment.executors import DEFAULT_RETRIES, LocalExecutor, Message
 from refdop.experiment.kernels import compile_part
@@ -114,7 +114,7 @@ def compile_items(task: str, algos, workers: int, n_units: int) -> list[Compile]
 def run_item(item):
     """A worker's item: a Compile (returns None) or a Unit (run_unit)."""
     if isinstance(item, Compile):
-        compile_part(item.part, item.task)
+        roomy_stack.call(compile_part, item.part, item.task)
         return None
     return run_unit(item)
 

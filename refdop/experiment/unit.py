@@ -81,7 +81,14 @@ def _sim(task: str, config_json: str):
 
 
 def run_unit(unit: Unit) -> UnitResult:
-    """Run `unit` to its last iteration and return its lines and checkpoint."""
+    """Run `unit` to its last iteration and return its lines and checkpoint (in a roomy
+    stack: its first iteration may compile kernels, refdop.roomy_stack)."""
+    from refdop import roomy_stack
+
+    return roomy_stack.call(_run_unit, unit)
+
+
+def _run_unit(unit: Unit) -> UnitResult:
     from refdop import algorithms
     from refdop import config as cfg
     from refdop.experiment import checkpoints, memory

@@ -1,8 +1,9 @@
 """The admissible action set of DOP, Eq. 2 (Sec. 3.2, step 2a): one kernel, and its doors.
 
 `admissible_into` is the rule; the search kernel (refdop.search.kernel) calls it, and
-`admissible_mask` / `admissible_set` are its doors for Python callers (the oracle, the
-tests, the explainer), so that every reader runs the very code the search runs.
+`admissible_mask`, `admissible_masks` (rows) and `admissible_set` are its doors for Python
+callers (the oracle, the diagnostics, the tests, the explainer), so that every reader
+runs the very code the search runs.
 """
 
 from __future__ import annotations
@@ -69,6 +70,21 @@ def admissible_mask(q: np.ndarray, lam: float, eps_A: float, mode: str,
     admissible_into(q, float(lam), float(eps_A), mode == "offset", float(u_extra),
                     float(u_pick), mask)
     return mask
+
+
+def admissible_masks(q: np.ndarray, lam: float, eps_A: float, mode: str) -> np.ndarray:
+    """The deterministic part of Eq. 2 (u_extra = 1.0: no extra action) for every row of
+    q float [n, A] -> bool [n, A]: admissible_mask row by row, with q checked once."""
+    if mode not in MODES:
+        raise RefdopError(f"mode must be 'offset' or 'probability', got {mode!r}")
+    q = np.ascontiguousarray(q, np.float64)
+    if q.ndim != 2 or q.shape[1] == 0 or not np.all(np.isfinite(q)):
+        raise RefdopError(f"Q must be a finite [n, A] array with A >= 1, got shape {q.shape}")
+    masks = np.empty(q.shape, np.bool_)
+    lam, eps_A, offset = float(lam), float(eps_A), mode == "offset"
+    for row, mask in zip(q, masks, strict=True):
+        admissible_into(row, lam, eps_A, offset, 1.0, 0.0, mask)
+    return masks
 
 
 def admissible_set(q: np.ndarray, lam: float, eps_A: float, mode: str = "offset",
