@@ -137,6 +137,8 @@ class Simulator(ABC):
         state_shape, state_dtype: (S,) and int64, the shape and dtype of every state.
         obs_shape: (C, H, W) of `observe_u8`, the Q-network's input image.
         noise: probability that an action's outcome is randomised (Sec. 4.1).
+        cache_images: whether a reader that needs the same states' images again should
+            keep them (rendering costs more than a lookup by key) or render anew.
     """
 
     name: str
@@ -145,6 +147,7 @@ class Simulator(ABC):
     state_dtype = np.dtype(np.int64)
     obs_shape: tuple[int, int, int]
     noise: float
+    cache_images: bool = True
 
     @property
     def n_actions(self) -> int:

@@ -255,6 +255,8 @@ class Nav(Simulator):
     """Three robots, a 4x4 grid, 125 joint actions (Sec. 4.2). See the module docstring."""
 
     name = "nav"
+    # a Numba kernel paints an image in less time than a dict finds a kept one
+    cache_images = False
 
     def __init__(self, noise: float = 0.05, targets: tuple[int, int, int] = (15, 12, 3),
                  obs_size: int = 16, reward: str = "linear"):

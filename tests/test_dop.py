@@ -107,3 +107,25 @@ def test_update_per_step_and_greedy_pi0_run():
     assert len(h.records) == 2
     assert h.records[-1].metrics["dataset"] > 16  # roll-out transitions aggregated too
     assert h.records[-1].metrics["loss"] is not None
+
+
+@pytest.mark.parametrize("task", ["nav", "handover"])
+def test_planning_q_is_the_same_with_or_without_kept_images(task):
+    """The planner's Q rows read images kept by state (sim.cache_images: handover) or
+    rendered anew (nav): the rows are the network's on those states either way."""
+    import sims
+    from refdop.agent.policy import CachedObserver, QPolicy
+
+    sim = sims.make(task)
+    c = cfg.preset(task)
+    learner = DOPLearner(sim, c, None, make_streams(0), None)
+    learner.next_policy()
+    q_fn, rollout = learner.planning()
+    assert isinstance(learner._observer, CachedObserver) == sim.cache_images
+    assert sim.cache_images == (task != "nav")
+    rng = np.random.default_rng(3)
+    states = np.stack([sim.reset(rng) for _ in range(5)])
+    kept = QPolicy(learner.previous.net, sim, observe=CachedObserver(sim))
+    for _ in range(2):  # the second call reads whatever was kept
+        assert np.array_equal(q_fn(states), kept.q(states))
+        assert np.array_equal(q_fn(states), QPolicy(learner.previous.net, sim).q(states))

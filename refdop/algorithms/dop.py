@@ -107,11 +107,12 @@ class DOPLearner:
     def planning(self):
         """(q_fn, Rollout) of pi^i for a planner, with a Q-row cache of their own: a shared
         cache would change which batch computes a row, and so the training's bits.
-        Images are cached across iterations (they do not change when Q does)."""
+        Images are cached across iterations (they do not change when Q does), where the
+        simulator's images are worth keeping (sim.cache_images)."""
         if not isinstance(self.previous, QPolicy):
             return None, Rollout("random")
         if not hasattr(self, "_observer"):
-            self._observer = CachedObserver(self.sim)
+            self._observer = CachedObserver(self.sim) if self.sim.cache_images else None
         policy = QPolicy(self.previous.net, self.sim, observe=self._observer)
         return policy.q, Rollout("q", policy.q)
 

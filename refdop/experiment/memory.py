@@ -212,11 +212,13 @@ def planned_states(c, A: int) -> int:
     return c.eval_episodes * c.eval_horizon * per_decision
 
 
-def planner_bytes(c, obs: int, A: int, space: float, learns: bool) -> int:
+def planner_bytes(c, obs: int, A: int, space: float, learns: bool,
+                  cache_images: bool = True) -> int:
     """The planner evaluation (config.eval_planner): one act call's uniforms (eval_episodes
     decisions x eval_descents x H rows of refdop.search.kernel.row_width), its Q table,
     and, with a Q-network, the images its Q rows need, which are kept for the run (up to
-    CachedObserver.MAX_CACHED), with one batch of MISS_BUFFER images at a time."""
+    CachedObserver.MAX_CACHED; none when the simulator's `cache_images` is False), with
+    one batch of MISS_BUFFER images at a time."""
     if not planned_states(c, A):
         return 0
     row = 5 + 2 * A + 5 * c.M * c.rollout_cap  # refdop.search.kernel.row_width
@@ -226,7 +228,7 @@ def planner_bytes(c, obs: int, A: int, space: float, learns: bool) -> int:
     if learns:
         try:
             from refdop.agent.policy import CachedObserver
-            kept = CachedObserver.MAX_CACHED
+            kept = CachedObserver.MAX_CACHED if cache_images else 0
         except ImportError:
             kept = 0
         seen = min(states * c.iterations, space)
@@ -281,7 +283,7 @@ def estimate(config, sim, algo: str = "dop", runs: int = 1, learns: bool | None 
     space = state_space(sim) or float("inf")
     parts = {"tree": tree_bytes(c, sim, spec.rule if spec is not None else "", space),
              "evaluation": evaluation_bytes(c, obs, S, A, space, learns),
-             "planner": planner_bytes(c, obs, A, space, learns)}
+             "planner": planner_bytes(c, obs, A, space, learns, sim.cache_images)}
     if learns:
         parts["dataset"] = dataset_bytes(c, obs, S)
         parts["network"] = network_bytes(c, shape, A)

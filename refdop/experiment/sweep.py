@@ -30,10 +30,13 @@ the recomputed lines must match the stored ones, digest for digest.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib
 import io
 import os
 import sys
+import threading
 import time
 
 from tqdm import tqdm
@@ -65,6 +68,18 @@ def _slim(metrics: dict) -> dict:
 def _nothing(metrics: dict) -> dict:
     return {}
 
+
+def _import_meanwhile(module: str) -> threading.Thread:
+    """Import `module` on a thread of its own while this process waits for its workers, so
+    that the figure's matplotlib import costs no wall time at the end. A failure is left
+    for the real import to raise."""
+    def target():
+        with contextlib.suppress(Exception):
+            importlib.import_module(module)
+
+    thread = threading.Thread(target=target, name=f"import {module}", daemon=True)
+    thread.start()
+    return thread
 
 class _Ticker:
     """The progress bar's heartbeat inside an iteration: at most every `every` seconds,
@@ -288,6 +303,7 @@ class Sweep:
             if workers > 1:
                 from refdop.experiment.seeds import run_parallel
 
+                _import_meanwhile("refdop.experiment.figure")
                 run_parallel(self, [(a, s) for a, seeds in todo.items() for s in seeds],
                              stored, workers, bar)
             else:
