@@ -136,3 +136,14 @@ def test_each_half_runs_on_every_task(part):
 
     for task in ("nav", "fetch", "handover"):
         compile_part(part, task)
+
+
+def test_the_figure_import_meanwhile_imports_or_leaves_the_failure():
+    import sys
+
+    from refdop.experiment.sweep import _import_meanwhile
+
+    sys.modules.pop("colorsys", None)
+    _import_meanwhile("colorsys").join()
+    assert "colorsys" in sys.modules
+    _import_meanwhile("refdop.no_such_module").join()  # no exception escapes the thread
