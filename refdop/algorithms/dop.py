@@ -39,6 +39,7 @@ from refdop.agent.planner import SearchPlanner
 from refdop.agent.policy import CachedObserver, QPolicy, RandomPolicy
 from refdop.algorithms.base import Algorithm, Rollout
 from refdop.nn import Adam, QNetwork
+from refdop.nn.images import to_float_obs
 from refdop.nn.train import q_update
 from refdop.search import QRows, Search, SearchParams, Transitions
 
@@ -105,16 +106,22 @@ class DOPLearner:
         return self.previous
 
     def planning(self):
-        """(q_fn, Rollout) of pi^i for a planner, with a Q-row cache of their own: a shared
-        cache would change which batch computes a row, and so the training's bits.
-        Images are cached across iterations (they do not change when Q does), where the
-        simulator's images are worth keeping (sim.cache_images)."""
+        """(q_fn, Rollout) of pi^i for a planner: q_fn(states [K, S]) -> float64 [K, A]
+        runs the network on every state it is given, since the planner's table (QRows)
+        keeps each row once. Nothing is shared with the training's Q cache, whose
+        batches decide the training's bits. Images are kept across iterations (they do
+        not change when Q does), where the simulator's are worth keeping
+        (sim.cache_images)."""
         if not isinstance(self.previous, QPolicy):
             return None, Rollout("random")
         if not hasattr(self, "_observer"):
             self._observer = CachedObserver(self.sim) if self.sim.cache_images else None
-        policy = QPolicy(self.previous.net, self.sim, observe=self._observer)
-        return policy.q, Rollout("q", policy.q)
+        net, observe = self.previous.net, self._observer or self.sim.observe_batch_u8
+
+        def q_fn(states):
+            return np.asarray(net.q_values(to_float_obs(observe(states))), np.float64)
+
+        return q_fn, Rollout("q", q_fn)
 
     def counters(self) -> dict:
         return dict(dataset=len(self.data), loss=self.loss, updates=self.updates)

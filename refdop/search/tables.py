@@ -46,14 +46,14 @@ class QRows:
         self.q_fn, self.sim, self.n = q_fn, sim, 0
         self.values = np.zeros((capacity, n_actions))
         self.best = np.zeros(capacity, np.int64)
-        self._keys = np.empty(0, np.int64)
+        self._keys = np.zeros(capacity, np.int64)  # rows 0 .. n-1: each row's key
         self._index(2 * capacity)
 
     def _index(self, size: int) -> None:
         size = 1 << max(4, int(size - 1).bit_length())
         self.tt_keys = np.full(size, -1, np.int64)
         self.tt_rows = np.full(size, -1, np.int64)
-        table_insert(self.tt_keys, self.tt_rows, self._keys, 0)
+        table_insert(self.tt_keys, self.tt_rows, self._keys[:self.n], 0)
 
     def table(self) -> QTable:
         return QTable(self.tt_keys, self.tt_rows, self.values, self.best)
@@ -86,10 +86,11 @@ class QRows:
             grow = cap - len(self.values)
             self.values = np.concatenate([self.values, np.zeros((grow, self.values.shape[1]))])
             self.best = np.concatenate([self.best, np.zeros(grow, np.int64)])
+            self._keys = np.concatenate([self._keys, np.zeros(grow, np.int64)])
         self.values[first:need] = values
         self.best[first:need] = np.argmax(values, axis=1)
+        self._keys[first:need] = keys
         self.n = need
-        self._keys = np.concatenate([self._keys, keys])
         if 2 * need > len(self.tt_keys):
             self._index(4 * need)
         else:
