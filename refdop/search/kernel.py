@@ -49,7 +49,10 @@ row, to find the rows the search needs next; then
     speculate = True    the step commits and the decision goes on; it ends MISSED and
                         the caller runs it again, from scratch on a fresh tree, once
                         the rows are there. For fresh trees (the planner), where
-                        finding every missing row in one pass is cheaper.
+                        finding every missing row in one pass is cheaper. From its
+                        first miss on, a decision only looks for rows: its steps skip
+                        the expansions, which read no row and whose work the run
+                        again redoes.
 
 A step that could create more nodes than the tree holds stops the same way (FULL).
 """
@@ -372,8 +375,9 @@ def search(p, sim, roots, todo, U, q, qr, tree, policy_tree, buf, trace):
                     break
                 # --- commit -------------------------------------------------------------
                 calls = 1 + rolled
+                looking = p.speculate and counters[N_MISS] > misses_before
                 for b in range(A):  # (a) the expansions: one step per new candidate
-                    expanded[b] = mask[b] and child[n, b] == -1
+                    expanded[b] = mask[b] and child[n, b] == -1 and not looking
                     if expanded[b]:
                         rb, tb = sim_step(sim, s, b, u[5 + 2 * b], u[6 + 2 * b], nxt)
                         child[n, b] = find_or_add(
