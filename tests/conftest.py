@@ -56,12 +56,21 @@ def pytest_sessionfinish(session, exitstatus):
         shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
+# Each test and each fixture is called in a roomy stack (refdop.roomy_stack), as the CLI
+# calls its runs: the suite's first compiles then avoid the frame-chunk churn.
 @pytest.hookimpl(tryfirst=True)
 def pytest_pyfunc_call(pyfuncitem):
-    """Call each test in a roomy stack (refdop.roomy_stack), as the CLI calls its runs:
-    the suite's first compiles then avoid the frame-chunk churn."""
     from _pytest.python import pytest_pyfunc_call as call_test
 
     from refdop import roomy_stack
 
     return roomy_stack.call(call_test, pyfuncitem)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_fixture_setup(fixturedef, request):
+    from _pytest.fixtures import pytest_fixture_setup as set_up
+
+    from refdop import roomy_stack
+
+    return roomy_stack.call(set_up, fixturedef, request)
