@@ -92,6 +92,11 @@ def baseline_split(code: str, tmp: str, runs: int, extra: list[str]) -> tuple:
     --workers: an earlier main job ran its seeds in one process), with the checkout's own
     Numba cache, warmed by a first run: (wall, split, metrics)."""
     cache = None
+    helps = subprocess.run([sys.executable, "-m", "refdop.run", "--help"], cwd=code,
+                           env=dict(os.environ, PYTHONPATH=code), capture_output=True,
+                           text=True).stdout
+    if "--workers" in helps:  # its seeds would run on every core otherwise
+        extra = ["--workers", "1", *extra]
     run_once(cache, os.path.join(tmp, "baseline-warm-up"), extra, code)
     best = None
     for k in range(runs):
