@@ -57,20 +57,30 @@ def pytest_sessionfinish(session, exitstatus):
 
 
 # Each test and each fixture is called in a roomy stack (refdop.roomy_stack), as the CLI
-# calls its runs: the suite's first compiles then avoid the frame-chunk churn.
+# calls its runs: the suite's first compiles then avoid the frame-chunk churn. Both hooks
+# call pytest's own implementation; where a pytest lacks it, they step aside (None).
+def _pytest_own(module: str, name: str):
+    import importlib
+
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError):
+        return None
+
+
+_CALL_TEST = _pytest_own("_pytest.python", "pytest_pyfunc_call")
+_SET_UP = _pytest_own("_pytest.fixtures", "pytest_fixture_setup")
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_pyfunc_call(pyfuncitem):
-    from _pytest.python import pytest_pyfunc_call as call_test
-
     from refdop import roomy_stack
 
-    return roomy_stack.call(call_test, pyfuncitem)
+    return None if _CALL_TEST is None else roomy_stack.call(_CALL_TEST, pyfuncitem)
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_fixture_setup(fixturedef, request):
-    from _pytest.fixtures import pytest_fixture_setup as set_up
-
     from refdop import roomy_stack
 
-    return roomy_stack.call(set_up, fixturedef, request)
+    return None if _SET_UP is None else roomy_stack.call(_SET_UP, fixturedef, request)

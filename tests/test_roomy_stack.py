@@ -54,3 +54,8 @@ def _in_new_thread(f, *args):
     t.start()
     t.join()
     return out[0]
+
+
+def test_the_suite_runs_each_test_in_a_roomy_stack():
+    """conftest calls every test through roomy_stack.call, as the CLI calls its runs."""
+    assert _oscillate() < 300
