@@ -177,11 +177,11 @@ def evaluation_bytes(c, obs: int, S: int, A: int, space: float, learns: bool) ->
 
 def q_cache_bytes(c, A: int, space: float) -> int:
     """The Q rows two QPolicy objects cache: the states one iteration's searches,
-    roll-outs and evaluation ask about, at most QPolicy.MAX_CACHED each."""
+    roll-outs and greedy evaluation ask about, at most QPolicy.MAX_CACHED each (the
+    planner's rows are its own table's, planner_bytes)."""
     from refdop.agent.policy import QPolicy
 
-    seen = (c.T * c.descents * c.H * (1 + c.M * c.rollout_cap)
-            + c.eval_episodes * c.eval_horizon + planned_states(c, A))
+    seen = c.T * c.descents * c.H * (1 + c.M * c.rollout_cap) + c.eval_episodes * c.eval_horizon
     return int(2 * min(QPolicy.MAX_CACHED, seen, space) * (8 * A + ROW_BYTES))
 
 
