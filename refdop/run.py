@@ -25,6 +25,7 @@ line, exit 130 and 143, from the moment the command starts.
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
@@ -207,6 +208,11 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         config, algos, params = resolve(args)
         out = prepare_out(args.out, args.task, algos)
+        if args.workers != 1 and (os.cpu_count() or 1) > 1:
+            # a pool may follow: its fork server imports while this process sets up
+            from refdop.experiment.executors import start_fork_server
+
+            start_fork_server()
         from refdop import roomy_stack
         from refdop.experiment.sweep import Sweep  # heavy imports only after the input is checked
 
@@ -238,4 +244,8 @@ def _fail(err) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # The process ends here. Frozen, the objects of Numba's and Matplotlib's modules stay
+    # out of the collector's passes at shutdown, which otherwise take most of a second.
+    gc.freeze()
+    sys.exit(code)

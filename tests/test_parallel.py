@@ -147,3 +147,16 @@ def test_the_figure_import_meanwhile_imports_or_leaves_the_failure():
     _import_meanwhile("colorsys").join()
     assert "colorsys" in sys.modules
     _import_meanwhile("refdop.no_such_module").join()  # no exception escapes the thread
+
+
+def test_the_fork_server_can_start_before_the_pool():
+    """run.py starts the fork server before its own set-up; the pool then uses it."""
+    import multiprocessing.forkserver as fs
+
+    from refdop.experiment.executors import LocalExecutor, start_fork_server
+
+    start_fork_server()
+    if "forkserver" in __import__("multiprocessing").get_all_start_methods():
+        assert fs._forkserver._forkserver_pid is not None
+    done = {o.item: o.value for o in LocalExecutor(2, 0).run(abs, [-1, -2])}
+    assert done == {-1: 1, -2: 2}

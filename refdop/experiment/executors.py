@@ -127,6 +127,15 @@ def _context():
     return ctx
 
 
+def start_fork_server() -> None:
+    """Start the fork server now, so that its imports (PRELOAD) overlap what this process
+    does before its first pool, which then forks at once. Nothing where there is none."""
+    if _context().get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
+
+
 MAX_WORKERS = 1024
 
 
