@@ -66,11 +66,15 @@ class QPolicy:
             todo = {}
             for k, key in enumerate(keys):
                 todo.setdefault(key, k)
-        obs = self._observe(states[list(todo.values())])
-        q = np.asarray(self.net.q_values(to_float_obs(obs)), np.float64)
+        q = self.compute(states[list(todo.values())])
         for key, row, best in zip(todo, q, np.argmax(q, axis=1).tolist(), strict=True):
             cache[key] = row
             self._greedy[key] = best
+
+    def compute(self, states) -> np.ndarray:
+        """Q_theta(s, .) for states [K, ...] -> float64 [K, A], computed now: the rows
+        are neither read from the cache nor kept (for callers with a table of their own)."""
+        return np.asarray(self.net.q_values(to_float_obs(self._observe(states))), np.float64)
 
     def q(self, states) -> np.ndarray:
         """Q_theta(s, .) for states [K, ...] -> float64 [K, A]."""

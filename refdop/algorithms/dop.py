@@ -39,7 +39,6 @@ from refdop.agent.planner import SearchPlanner
 from refdop.agent.policy import CachedObserver, QPolicy, RandomPolicy
 from refdop.algorithms.base import Algorithm, Rollout
 from refdop.nn import Adam, QNetwork
-from refdop.nn.images import to_float_obs
 from refdop.nn.train import q_update
 from refdop.search import QRows, Search, SearchParams, Transitions
 
@@ -116,11 +115,7 @@ class DOPLearner:
             return None, Rollout("random")
         if not hasattr(self, "_observer"):
             self._observer = CachedObserver(self.sim) if self.sim.cache_images else None
-        net, observe = self.previous.net, self._observer or self.sim.observe_batch_u8
-
-        def q_fn(states):
-            return np.asarray(net.q_values(to_float_obs(observe(states))), np.float64)
-
+        q_fn = QPolicy(self.previous.net, self.sim, observe=self._observer).compute
         return q_fn, Rollout("q", q_fn)
 
     def counters(self) -> dict:

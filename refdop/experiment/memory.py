@@ -213,7 +213,7 @@ def planned_states(c, A: int) -> int:
 
 
 def planner_bytes(c, obs: int, A: int, space: float, learns: bool,
-                  cache_images: bool = True) -> int:
+                  cache_images: bool) -> int:
     """The planner evaluation (config.eval_planner): one act call's uniforms (eval_episodes
     decisions x eval_descents x H rows of refdop.search.kernel.row_width), its Q table,
     and, with a Q-network, the images its Q rows need, which are kept for the run (up to

@@ -81,6 +81,7 @@ def _import_meanwhile(module: str) -> threading.Thread:
     thread.start()
     return thread
 
+
 class _Ticker:
     """The progress bar's heartbeat inside an iteration: at most every `every` seconds,
     show which run is working and how many units of work (search calls, Adam steps)

@@ -52,6 +52,11 @@ def admissible_into(q, lam, eps_A, offset, u_extra, u_pick, mask):
     return q.shape[0] - n_out
 
 
+def _check_mode(mode) -> None:
+    if mode not in MODES:
+        raise RefdopError(f"mode must be 'offset' or 'probability', got {mode!r}")
+
+
 def _checked_q(q) -> np.ndarray:
     q = np.ascontiguousarray(q, np.float64)
     if q.ndim != 1 or q.size == 0 or not np.all(np.isfinite(q)):
@@ -63,8 +68,7 @@ def admissible_mask(q: np.ndarray, lam: float, eps_A: float, mode: str,
                     u_extra: float = 1.0, u_pick: float = 0.0) -> np.ndarray:
     """Eq. 2 with its randomness as inputs (`admissible_into`): bool [A] for q float [A].
     u_extra = 1.0 never adds the extra action of the probability reading."""
-    if mode not in MODES:
-        raise RefdopError(f"mode must be 'offset' or 'probability', got {mode!r}")
+    _check_mode(mode)
     q = _checked_q(q)
     mask = np.empty(q.shape[0], np.bool_)
     admissible_into(q, float(lam), float(eps_A), mode == "offset", float(u_extra),
@@ -75,8 +79,7 @@ def admissible_mask(q: np.ndarray, lam: float, eps_A: float, mode: str,
 def admissible_masks(q: np.ndarray, lam: float, eps_A: float, mode: str) -> np.ndarray:
     """The deterministic part of Eq. 2 (u_extra = 1.0: no extra action) for every row of
     q float [n, A] -> bool [n, A]: admissible_mask row by row, with q checked once."""
-    if mode not in MODES:
-        raise RefdopError(f"mode must be 'offset' or 'probability', got {mode!r}")
+    _check_mode(mode)
     q = np.ascontiguousarray(q, np.float64)
     if q.ndim != 2 or q.shape[1] == 0 or not np.all(np.isfinite(q)):
         raise RefdopError(f"Q must be a finite [n, A] array with A >= 1, got shape {q.shape}")
